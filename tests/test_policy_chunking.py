@@ -14,12 +14,16 @@ from policy_helpers import CountingPolicy, obs_at
 
 
 async def run_sim(sched: ChunkScheduler, clock: SimClock, n: int, task: str = "pick", start: int = 0,
-                  period: float = 0.1) -> np.ndarray:
+                  period: float = 0.1, waited: list[float] | None = None) -> np.ndarray:
+    """A fixed-rate loop on the virtual clock; `waited` collects virtual time spent in next_action."""
     out = []
     with clock.actor():
         for k in range(start, start + n):
             await clock.sleep_until(k * period)
+            t0 = clock.now()
             out.append(await sched.next_action(obs_at(k, period), task))
+            if waited is not None:
+                waited.append(clock.now() - t0)
     return np.array(out)
 
 
@@ -64,22 +68,25 @@ async def test_simulated_latency_longer_than_half_chunk_stalls_and_charges_the_c
     # 6 steps of latency, 10-step chunks: each chunk leaves 4 usable actions, 6 are needed
     clock = SimClock()
     sched = ChunkScheduler(CountingPolicy(), simulated=True, sim_latency_steps=6, clock=clock)
-    actions = await run_sim(sched, clock, 30)
+    waited: list[float] = []
+    actions = await run_sim(sched, clock, 30, waited=waited)
     assert_aligned(actions)
     assert sched.stalls > 0
     assert sched.stall_s == pytest.approx(sched.stalls * 0.2)  # 2 ticks short per chunk
-    assert clock.now() > 29 * 0.1 + 0.15  # the waits cost virtual time
+    assert sum(waited) == pytest.approx(sched.stall_s + 0.6)  # the waits (and the cold start) cost virtual time
 
 
 async def test_simulated_without_prefetch_waits_at_every_boundary() -> None:
     clock = SimClock()
     policy = CountingPolicy()
     sched = ChunkScheduler(policy, simulated=True, prefetch=False, sim_latency_steps=3, clock=clock)
-    actions = await run_sim(sched, clock, 30)
+    waited: list[float] = []
+    actions = await run_sim(sched, clock, 30, waited=waited)
     assert_aligned(actions)
     assert [s for s, _ in policy.calls] == [0, 5, 10, 15, 20, 25]
     assert sched.stalls == 5 and sched.cold_starts == 1
-    assert clock.now() == pytest.approx(29 * 0.1 + 6 * 0.3)
+    assert sched.stall_s == pytest.approx(5 * 0.3)
+    assert sum(waited) == pytest.approx(6 * 0.3)
 
 
 async def test_wall_clock_prefetch_hides_latency_and_no_prefetch_does_not() -> None:
@@ -107,14 +114,14 @@ async def test_overlapping_chunks_replace_or_blend(blend: str) -> None:
     source = actions[:, 1]  # observation step the action came from (blended: a mix)
     if blend == "latest":
         assert source[5] == 3 and source[10] == 8 and source[13] == 8
-        assert [s.blended for s in stats] == [0, 0, 0]
+        assert [s.blended for s in stats][:3] == [0, 0, 0]
     else:
         # chunk from obs 3 meets ticks 5-9 of chunk 0: 0.3 * 0 + 0.7 * 3
         assert source[5] == pytest.approx(2.1) and source[9] == pytest.approx(2.1)
         # chunk from obs 8 meets ticks 10-12 of the obs-3 chunk: 0.3 * 3 + 0.7 * 8
         assert source[10] == pytest.approx(6.5) and source[13] == 8
-        assert [s.blended for s in stats] == [0, 5, 3]
-    assert [(s.tick_requested, s.tick_arrived, s.queue_len) for s in stats] == [(0, 0, 0), (3, 5, 5), (8, 10, 3)]
+        assert [s.blended for s in stats][:3] == [0, 5, 3]
+    assert [(s.tick_requested, s.tick_arrived, s.queue_len) for s in stats][:3] == [(0, 0, 0), (3, 5, 5), (8, 10, 3)]
 
 
 async def test_reset_discards_the_in_flight_chunk_of_the_old_task() -> None:

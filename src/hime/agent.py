@@ -37,6 +37,8 @@ from hime.vlm.prompts import TaskPrompt
 log = logging.getLogger(__name__)
 
 TICK_STATS_EVERY = 50
+NO_PLAN_ATTEMPTS = 3
+NO_PLAN_BACKOFF_S = 1.0
 
 
 class EpisodeHooks(Protocol):
@@ -165,6 +167,7 @@ class Agent:
         reason: Terminated = "fault"
         try:
             await asyncio.to_thread(self.robot.connect)
+            await self.executor.prime(self.procedural.subtask_index)
             if self.procedural.plan.current is None:
                 self._trigger_planner("start")
             reason = await self._run_loops()
@@ -266,9 +269,14 @@ class Agent:
                     self._plan_ready.set()
                 if self.on_update is not None:
                     self.on_update(self)
-                if not ok and self.procedural.plan.current is None and self.planner.stats.consecutive_failures >= 3:
-                    self.trace.fault("no_plan", self.step, "the Planner gave no usable plan 3 times in a row")
-                    raise _EpisodeOver("fault")
+                if not ok and self.procedural.plan.current is None:
+                    # nothing to execute: retry with a bounded backoff, then give up with a fault
+                    if self.planner.stats.consecutive_failures >= NO_PLAN_ATTEMPTS:
+                        self.trace.fault("no_plan", self.step,
+                                         f"the Planner gave no usable plan {NO_PLAN_ATTEMPTS} times in a row")
+                        raise _EpisodeOver("fault")
+                    self._trigger_planner("start")
+                    await self.clock.sleep(NO_PLAN_BACKOFF_S * self.planner.stats.consecutive_failures)
 
     async def _sentry_loop(self) -> None:
         assert self.sentry is not None

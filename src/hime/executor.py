@@ -50,6 +50,12 @@ class Executor:
         self.stats.add(lateness if not self.clock.simulated else 0.0, missed)
         self._deadline += self.period
 
+    async def prime(self, subtask_index: int) -> None:
+        """One observation before the first plan, so the first Planner turn sees the scene."""
+        obs = await asyncio.to_thread(self.robot.observe)
+        self.working.add(Frame(image=composite(obs), step=self.step, t=self.clock.now(),
+                               subtask_index=subtask_index))
+
     async def tick(self, task: str | None, subtask_index: int) -> Observation:
         """Observe, remember the frame, and (when there is a subtask) act on the next action."""
         obs = await asyncio.to_thread(self.robot.observe)

@@ -194,11 +194,15 @@ class Planner:
         except HimeError as exc:
             self.trace.fault("memory_apply", step, f"batch of {len(valid)} not applied: {exc}")
             return
+        created = iter(getattr(changed, "created", []))
         for op in valid:
-            self.trace.event("memory_op", step, op=op.type, id=op.id, tags=op.tags, text=op.text,
+            rid = next(created, None) if op.type == "CREATE" else op.id
+            self.trace.event("memory_op", step, op=op.type, id=rid, tags=op.tags, text=op.text,
                              image_index=op.image_index,
                              image_step=frames[op.image_index - 1].step if op.image_index else None)
-        self.trace.event("memory_changed", step, ids=_ids(changed), size=len(store))
+        for rid in getattr(changed, "evicted", []):
+            self.trace.event("memory_op", step, op="EVICT", id=rid)
+        self.trace.event("memory_changed", step, ids=sorted(int(i) for i in changed), size=len(store))
 
     # ---------------------------------------------------------------------------------------
     async def _single(self, step: int, kind: str) -> tuple[bool, float]:
@@ -297,9 +301,3 @@ def _needs_plan(parse: Parser) -> Parser:
         return reply
 
     return parse_with_plan
-
-
-def _ids(changed: Any) -> Any:
-    if isinstance(changed, (list, tuple, set)):
-        return sorted(int(i) for i in changed)
-    return changed

@@ -191,8 +191,8 @@ async def run_episode(args: argparse.Namespace) -> EpisodeSummary:
 
     ep = build_episode(args, task_name, seed)
     with ep.stack, standin_if_needed(cfg, args, seed) as cfg:
-        planner = OpenAIClient(cfg.planner, role="planner") if cfg.planner_kind != "oracle" else None
-        sentry = OpenAIClient(cfg.sentry, role="sentry") if cfg.sentry_enabled else None
+        planner = OpenAIClient(cfg.planner, name="planner") if cfg.planner_kind != "oracle" else None
+        sentry = OpenAIClient(cfg.sentry, name="sentry") if cfg.sentry_enabled else None
         try:
             for client in (planner, sentry):
                 if client is not None:

@@ -175,16 +175,16 @@ def table_markdown(rows: Sequence[Row], title: str = "Results") -> str:
 
 def plot_grouped(
     rows: Sequence[Row], methods: Sequence[str], metric: str, title: str, path: str | Path,
-    with_average: bool = True,
+    with_average: bool = True, min_methods: int = 2,
 ) -> Path | None:
     """Bars per task (and the average), one bar per method, 95% intervals as error bars.
 
-    Returns None (and writes nothing) when none of `methods` is in the grid: a plot of nothing
-    would look like a result.
+    Returns None (and writes nothing) when fewer than `min_methods` of `methods` are in the grid:
+    an ablation plot with only HiMe in it would look like a result and compare nothing.
     """
     stats = group_stats(rows, (metric,))
     present = [m for m in methods if any(k[1] == m for k in stats)]
-    if not present:
+    if len(present) < min_methods:
         return None
     tasks = sorted({t for t, _ in stats}, key=_task_rank)
     groups = [(TASK_NAMES.get(t, t), {m: stats.get((t, m)) for m in present}) for t in tasks]

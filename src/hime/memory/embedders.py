@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import hashlib
+import itertools
 import re
 import threading
 from collections.abc import Sequence
@@ -79,6 +80,10 @@ class MiniLMEmbedder:
 
     name = "minilm-l6-v2-onnx-int8"
     dim = 384
+    # Measured: "duck toy"~"toy_duck" 0.84, "red cube"~"red block" 0.61, "blue ball"~"blue block"
+    # 0.60, unrelated words 0.1-0.2. 0.75 accepts reworded tags, not different objects.
+    tag_threshold = 0.75
+    text_threshold = 0.1
 
     def __init__(self, model_path: str | Path | None = None, tokenizer_path: str | Path | None = None,
                  *, batch_size: int = 32, threads: int = 1, verify: bool = True) -> None:
@@ -169,6 +174,9 @@ class OpenAIEmbedder:
         self.batch_size = batch_size
         self.requests = 0
         self.attempts = 0
+        # text-embedding-3 scores are compressed (unrelated ~0.1-0.25); override per model if needed.
+        self.tag_threshold = 0.5
+        self.text_threshold = 0.2
 
     @property
     def dim(self) -> int:
@@ -257,6 +265,8 @@ class HashingEmbedder:
         self.dim = dim
         self.name = f"hashing-{dim}"
         self.calls = 0
+        self.tag_threshold = 0.5  # "duck toy" ~ "toy duck" shares both words but no bigram: 0.67
+        self.text_threshold = 0.1
 
     def embed(self, texts: Sequence[str]) -> np.ndarray:
         items = _check_texts(texts, "HashingEmbedder")
@@ -264,7 +274,7 @@ class HashingEmbedder:
         out = np.zeros((len(items), self.dim), dtype=np.float32)
         for i, text in enumerate(items):
             toks = _TOKEN.findall(text.lower())
-            for feat in toks + [a + " " + b for a, b in zip(toks, toks[1:], strict=False)]:
+            for feat in toks + [a + " " + b for a, b in itertools.pairwise(toks)]:
                 h = int.from_bytes(hashlib.blake2b(feat.encode(), digest_size=8).digest(), "little")
                 out[i, h % self.dim] += 1.0 if (h >> 63) & 1 else -1.0
         return unit_rows(out, source="HashingEmbedder") if items else out

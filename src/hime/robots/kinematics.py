@@ -61,6 +61,11 @@ SLEEP_Q = np.array([0.0, -1.80, 1.55, 0.0, 0.8, 0.0])
 ZERO_Q = np.zeros(6)
 """Interbotix "home" (all zeros): arm stretched out horizontally."""
 
+HOME_XYZ = np.array([0.25, 0.0, 0.25])
+HOME_Q = np.array([0.0, -0.18178, 0.00872, 0.0, 1.74386, 0.0])
+"""The paper's home pose for `reset`: above the table's middle, gripper open and pointing down
+(`ik(down_pose(HOME_XYZ))`, written out so importing this module solves nothing)."""
+
 
 class IKError(RobotError, ValueError):
     """Raised when no joint vector within limits reaches the target pose within tolerance."""

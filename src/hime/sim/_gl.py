@@ -1,0 +1,43 @@
+"""Choosing MuJoCo's offscreen GL backend before anything imports mujoco.
+
+`MUJOCO_GL` is read once, at `import mujoco`, so the default (EGL, headless on Mesa) must be set
+before the first import anywhere in the process; a user's own setting is respected. When EGL
+cannot make a context (no libEGL, no device), `make_renderer` swaps the classic renderer's
+context class to OSMesa and retries, and raises one clear RuntimeError when neither works.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+
+
+def _use_osmesa() -> None:
+    from mujoco.rendering.classic import gl_context
+
+    os.environ["MUJOCO_GL"] = "osmesa"
+    os.environ["PYOPENGL_PLATFORM"] = "osmesa"
+    from mujoco.osmesa import GLContext
+
+    gl_context.GLContext = GLContext  # type: ignore[attr-defined]
+
+
+def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    """A classic renderer on the calling thread (GL contexts belong to the thread that made them)."""
+    try:
+        return mujoco.Renderer(model, height, width)
+    except Exception as first:  # EGL unavailable: any failure type from the GL stack
+        if os.environ.get("MUJOCO_GL") == "osmesa":
+            raise RuntimeError(f"MuJoCo offscreen rendering failed with MUJOCO_GL=osmesa: {first}") from first
+        try:
+            _use_osmesa()
+            return mujoco.Renderer(model, height, width)
+        except Exception as second:
+            raise RuntimeError(
+                "MuJoCo offscreen rendering is unavailable: EGL failed "
+                f"({type(first).__name__}: {first}) and OSMesa failed ({type(second).__name__}: {second}). "
+                "Install libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0, or libosmesa6."
+            ) from second
