@@ -65,7 +65,10 @@ def save_tiny_act(path: object, *, image_hw: tuple[int, int] = (96, 96), cameras
     Real LeRobot classes; only the weights (random) and the dataset stats (made up) are fake.
     `pretrained_backbone_weights=None`: the default ImageNet weights would be a download.
     """
-    import hime.policies.tvshim  # noqa: F401
+    from hime.policies import tvshim
+
+    tvshim.install()  # before lerobot imports torchvision
+
     import torch
     from lerobot.configs.types import FeatureType, PolicyFeature
     from lerobot.policies.act.configuration_act import ACTConfig

@@ -168,3 +168,10 @@ def test_cluster_keyframes_single_linkage_median_and_fifo() -> None:
     assert cluster_keyframes([]) == []
     with pytest.raises(ValueError):
         cluster_keyframes([-1])
+
+
+def test_interval_is_clipped_to_the_metric_range() -> None:
+    raw = mean_ci([0.0, 1.0, 1.0])
+    assert raw.low < 0 and raw.high > 1
+    clipped = mean_ci([0.0, 1.0, 1.0], bounds=(0.0, 1.0))
+    assert (clipped.low, clipped.high) == (0.0, 1.0) and clipped.mean == raw.mean

@@ -47,18 +47,21 @@ def test_grid_report_writes_csv_table_and_plots(tmp_path: Path) -> None:
     hime = [r for r in rows if r["method_label"] == "hime" and r["task_label"] == "counting"]
     assert sorted(float(r["task_progress"]) for r in hime) == pytest.approx([4 / 6, 5 / 6, 1.0])
     table = (grid / "table.md").read_text()
-    expected = format_interval(mean_ci([1.0, 5 / 6, 4 / 6]), "task_progress")
+    expected = format_interval(mean_ci([1.0, 5 / 6, 4 / 6], bounds=(0, 1)), "task_progress")
     assert expected.startswith("83% [")
     hime_line = next(line for line in table.splitlines() if line.startswith("| HiMe (Ours) | 3 |"))
     assert expected in hime_line
     # memory hit per trial 2/2, 2/2, 1/2; memory size 2 in every trial
-    assert format_interval(mean_ci([1.0, 1.0, 0.5]), "memory_hit_rate") in hime_line
+    assert format_interval(mean_ci([1.0, 1.0, 0.5], bounds=(0, 1)), "memory_hit_rate") in hime_line
     assert hime_line.rstrip().endswith("| 2.00 [2.00, 2.00] |")
     assert "| Only text | 1 (+1 failed) |" in table
     assert "## Average over tasks (trials pooled)" in table
     transient_line = next(line for line in table.splitlines() if line.startswith("| Transient Memory | 3 |"))
     assert "1.50 [1.50, 1.50]" in transient_line  # 9 requests / 6 subtasks in every trial
     assert "| - |" in transient_line  # no memory checks: hit rate undefined, not 0%
+    comparison = (grid / "paper_comparison.md").read_text()
+    hime_row = next(line for line in comparison.splitlines() if line.startswith("| HiMe (Ours) |"))
+    assert hime_row.startswith(f"| HiMe (Ours) | 92% | {expected} | 92% | {expected} | 87% | not run | 90% |")
     for name in ("main.png", "modality.png", "api_calls.png"):
         with Image.open(grid / name) as img:
             assert img.format == "PNG" and img.width > 300 and img.height > 200

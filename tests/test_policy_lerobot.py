@@ -91,7 +91,7 @@ def test_mapping_errors_are_clear(act_dir: tuple[Path, object], tmp_path: Path) 
         LeRobotPolicy.from_pretrained(act_dir[0], image_keys={"front": "observation.images.front"})
     with pytest.raises(PolicyError, match="state input"):
         LeRobotPolicy.from_pretrained(act_dir[0], state_key="observation.joints")
-    with pytest.raises(PolicyError, match="no config.json"):
+    with pytest.raises(PolicyError, match=r"no config\.json"):
         LeRobotPolicy.from_pretrained(tmp_path)
     policy = LeRobotPolicy.from_pretrained(act_dir[0], image_keys={"front": "observation.images.front",
                                                                      "wrist": "observation.images.wrist",
@@ -102,9 +102,8 @@ def test_mapping_errors_are_clear(act_dir: tuple[Path, object], tmp_path: Path) 
 
 
 def test_wrong_action_dimension_is_refused(tmp_path: Path) -> None:
-    from policy_helpers import save_tiny_act
-
     from hime.policies.lerobot import LeRobotPolicy
+    from policy_helpers import save_tiny_act
 
     save_tiny_act(tmp_path, cameras=("front",), action_dim=6, image_hw=(32, 32))
     with pytest.raises(PolicyError, match=r"action has shape \(6,\)"):

@@ -144,7 +144,9 @@ async def test_bad_image_part_is_a_clear_error(server: ScriptedOpenAIServer) -> 
 # retries
 
 
-async def test_retries_503_then_succeeds(server: ScriptedOpenAIServer, caplog: pytest.LogCaptureFixture) -> None:
+async def test_retries_503_then_succeeds(
+    server: ScriptedOpenAIServer, caplog: pytest.LogCaptureFixture
+) -> None:
     server.enqueue({"error": "loading"}, status=503, times=2)
     server.enqueue_chat("finally")
     caplog.set_level(logging.WARNING, logger="hime.vlm.http")
@@ -324,7 +326,9 @@ async def test_probe_tolerates_missing_models_route(
 async def test_concurrency_limit_is_respected(server: ScriptedOpenAIServer) -> None:
     server.enqueue_chat("ok", delay=0.15, times=6)
     async with OpenAIClient(make_cfg(server.url, concurrency=2)) as client:
-        results = await asyncio.gather(*(client.chat([{"role": "user", "content": str(i)}]) for i in range(6)))
+        results = await asyncio.gather(
+            *(client.chat([{"role": "user", "content": str(i)}]) for i in range(6))
+        )
         assert len(client.stats) == 6
     assert [r.text for r in results] == ["ok"] * 6
     assert server.max_concurrent == 2
@@ -392,7 +396,11 @@ async def test_post_json_shared_helper(server: ScriptedOpenAIServer) -> None:
     limiter = asyncio.Semaphore(1)
     async with make_http_client(cfg) as http:
         data, attempts = await post_json(
-            http, f"{server.url}/embeddings", {"model": "e", "input": ["a"]}, cfg=cfg, limiter=limiter,
+            http,
+            f"{server.url}/embeddings",
+            {"model": "e", "input": ["a"]},
+            cfg=cfg,
+            limiter=limiter,
             what="embeddings request",
         )
     assert data == embedding and attempts == 2

@@ -118,7 +118,10 @@ class ScriptedOpenAIServer:
 
     def start(self) -> ScriptedOpenAIServer:
         self._thread = threading.Thread(
-            target=self._httpd.serve_forever, kwargs={"poll_interval": 0.02}, name="scripted-openai", daemon=True
+            target=self._httpd.serve_forever,
+            kwargs={"poll_interval": 0.02},
+            name="scripted-openai",
+            daemon=True,
         )
         self._thread.start()
         return self

@@ -99,9 +99,8 @@ class Planner:
     # ---------------------------------------------------------------------------------------
     async def _chat(self, messages: list[dict[str, Any]], step: int, turn: str) -> tuple[ChatResult, float]:
         assert self.client is not None
-        t0 = time.perf_counter()
         result = await self.client.chat(messages, max_tokens=self.config.planner.max_tokens, role="planner")
-        wall = time.perf_counter() - t0
+        wall = result.latency_s  # the model's time on the wire; encoding and the rest are ours
         self.stats.requests += result.attempts
         await self.clock.charge(_latency(self.config.planner_latency, result))
         self.trace.event("planner_request", step, turn=turn, latency_s=round(result.latency_s, 4),

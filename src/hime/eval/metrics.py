@@ -16,7 +16,8 @@ Definitions (paper, appendix "Evaluation"):
 
 95% intervals are Student-t intervals on the mean, `mean +- t(0.975, n-1) * sd / sqrt(n)` with the
 sample standard deviation (ddof=1): trials are few (20 in the paper), so the normal 1.96 would be
-too narrow. scipy provides the t quantile.
+too narrow. scipy provides the t quantile. The interval is clipped to the metric's range
+(progress and hit rate in [0, 1], counts >= 0), so it is asymmetric near the ends.
 """
 
 from __future__ import annotations
@@ -189,8 +190,20 @@ class Interval(BaseModel):
         return (self.high - self.low) / 2
 
 
-def mean_ci(values: Iterable[float | None], confidence: float = 0.95) -> Interval:
-    """t-interval on the mean of the non-None values (None = metric undefined for that trial)."""
+METRIC_BOUNDS: dict[str, tuple[float, float]] = {
+    "task_progress": (0.0, 1.0), "memory_hit_rate": (0.0, 1.0),
+    "api_calls_per_subtask": (0.0, math.inf), "memory_size": (0.0, math.inf),
+}
+"""The range each metric lives in; an interval is clipped to it (a progress of 103% is not a
+possible value, and with few, spread trials the t-interval reaches past the ends)."""
+
+
+def mean_ci(
+    values: Iterable[float | None], confidence: float = 0.95,
+    bounds: tuple[float, float] = (-math.inf, math.inf),
+) -> Interval:
+    """t-interval on the mean of the non-None values (None = metric undefined for that trial),
+    clipped to `bounds`."""
     xs = np.array([float(v) for v in values if v is not None and not _isnan(v)], dtype=float)
     n = len(xs)
     if n == 0:
@@ -200,7 +213,8 @@ def mean_ci(values: Iterable[float | None], confidence: float = 0.95) -> Interva
         return Interval(n=1, mean=mean, low=math.nan, high=math.nan, confidence=confidence)
     sem = float(xs.std(ddof=1)) / math.sqrt(n)
     half = float(stats.t.ppf(0.5 + confidence / 2, df=n - 1)) * sem
-    return Interval(n=n, mean=mean, low=mean - half, high=mean + half, confidence=confidence)
+    low, high = max(bounds[0], mean - half), min(bounds[1], mean + half)
+    return Interval(n=n, mean=mean, low=low, high=high, confidence=confidence)
 
 
 def _isnan(v: Any) -> bool:
@@ -237,9 +251,13 @@ def group_stats(
         ok = [r for r in members if r.get("status", "ok") == "ok"]
         out[key] = GroupStats(
             task=key[0], method=key[1], trials=len(ok), failed=len(members) - len(ok),
-            metrics={m: mean_ci(_number(r.get(m)) for r in ok) for m in metrics},
+            metrics={m: mean_ci((_number(r.get(m)) for r in ok), bounds=METRIC_BOUNDS.get(m, _UNBOUNDED))
+                     for m in metrics},
         )
     return out
+
+
+_UNBOUNDED = (-math.inf, math.inf)
 
 
 def _number(value: Any) -> float | None:

@@ -203,8 +203,9 @@ def plot_grouped(
             iv = s.metrics[metric]
             xs.append(i - 0.4 + width * (j + 0.5))
             ys.append(iv.mean * scale)
-            errs.append(0.0 if math.isnan(iv.low) else iv.half_width * scale)
-        ax.bar(xs, ys, width, yerr=errs, capsize=2, label=METHOD_NAMES.get(method, method))
+            errs.append((0.0, 0.0) if math.isnan(iv.low) else ((iv.mean - iv.low) * scale, (iv.high - iv.mean) * scale))
+        yerr = [[e[0] for e in errs], [e[1] for e in errs]]
+        ax.bar(xs, ys, width, yerr=yerr, capsize=2, label=METHOD_NAMES.get(method, method))
     ax.set_xticks(range(len(groups)), [g[0] for g in groups])
     ax.set_ylabel(METRIC_TITLES.get(metric, metric) + (" (%)" if scale == 100.0 else ""))
     if scale == 100.0:
@@ -229,7 +230,9 @@ def write_grid_report(grid_dir: str | Path) -> list[Path]:
     rows = collect_rows(grid_dir)
     written = [write_results_csv(rows, grid_dir / "results.csv")]
     (grid_dir / "table.md").write_text(table_markdown(rows))
-    written.append(grid_dir / "table.md")
+    (grid_dir / "paper_comparison.md").write_text(
+        "# The paper (real robot, GPT-4o) beside the simulator (stand-in VLM)\n\n" + paper_comparison_markdown(rows))
+    written += [grid_dir / "table.md", grid_dir / "paper_comparison.md"]
     plots = [
         (MAIN_METHODS, "task_progress", "Main results: task progress", "main.png"),
         (MODALITY_METHODS, "task_progress", "Ablation of modality", "modality.png"),
@@ -270,7 +273,7 @@ def sentry_window_report(grid_dir: str | Path, windows: Sequence[int]) -> tuple[
         c = by_window.get(k, Confusion())
         lines.append(f"| {k} | {len(progress.get(k, []))} | {c.total} | {c.tp} | {c.fp} | {c.fn} | {c.tn} | "
                      f"{_pct(c.precision)} | {_pct(c.recall)} | "
-                     f"{format_interval(mean_ci(progress.get(k, [])), 'task_progress')} |")
+                     f"{format_interval(mean_ci(progress.get(k, []), bounds=(0, 1)), 'task_progress')} |")
     present = [k for k in windows if by_window.get(k, Confusion()).total]
     if not present:
         return "\n".join(lines) + "\n", None
@@ -302,8 +305,8 @@ def scalability_report(grid_dir: str | Path) -> str:
         group = by_rounds[k]
         subtasks = sorted({int(r["subtasks_total"]) for r in group})
         lines.append(f"| {k} | {len(group)} | {', '.join(map(str, subtasks))} | "
-                     f"{format_interval(mean_ci(float(r['memory_size']) for r in group), 'memory_size')} | "
-                     f"{format_interval(mean_ci(float(r['task_progress']) for r in group), 'task_progress')} |")
+                     f"{format_interval(mean_ci((float(r['memory_size']) for r in group), bounds=(0, math.inf)), 'memory_size')} | "
+                     f"{format_interval(mean_ci((float(r['task_progress']) for r in group), bounds=(0, 1)), 'task_progress')} |")
     return "\n".join(lines) + "\n"
 
 
@@ -433,3 +436,57 @@ def _rel(path: Path, run_dir: Path) -> str:
         return path.resolve().relative_to(run_dir.resolve()).as_posix()
     except ValueError:
         return os.path.relpath(path, run_dir)
+
+
+# --------------------------------------------------------------------------------------------
+# the paper's numbers beside the simulator's
+
+PAPER_PROGRESS: dict[str, dict[str, float]] = {
+    # hime-paper.tex: table "Comparison of different methods" and the text of sections 4-5.
+    # Real robot (WidowX-250s), GPT-4o Planner, Qwen3-VL-8B Sentry, 20 trials per method.
+    "hime": {"object_search": 92, "counting": 92, "rearrangement": 87, "average": 90},
+    "flat_memory": {"object_search": 64, "counting": 58, "rearrangement": 73, "average": 65},
+    "transient": {"average": 14},
+    "transient_sentry": {"counting": 23, "average": 26},
+    "hime_wo_sentry": {"average": 68},
+    "only_text": {"object_search": 74, "counting": 91},
+    "only_image": {"object_search": 86, "counting": 78},
+    "fifo": {"rearrangement": 64, "average": 68},
+    "no_management": {"average": 86},
+    "limited_active": {"rearrangement": 80},
+}
+PAPER_API_CALLS = {"hime": {"object_search": 1.8, "counting": 2.6, "rearrangement": 1.4},
+                   "flat_memory": {"object_search": 5.4, "counting": 4.8, "rearrangement": 6.2}}
+PAPER_MEMORY_HIT = {"hime": {"object_search": 94, "counting": 98, "rearrangement": 92},
+                    "flat_memory": {"object_search": 68, "counting": 61, "rearrangement": 76}}
+
+
+def paper_comparison_markdown(rows: Sequence[Row]) -> str:
+    """Paper | simulator, per task and on average, for progress, API calls and memory hit.
+
+    The paper's numbers are real-robot runs with GPT-4o; the simulator's use the stand-in VLM.
+    They are put side by side to compare trends (ordering of methods), not to claim equality.
+    """
+    stats = group_stats(rows)
+    pooled = pooled_by_method(rows)
+    methods = sorted({m for _, m in stats} | set(PAPER_PROGRESS), key=_method_rank)
+    columns = [*TASK_ORDER, "average"]
+
+    def sim(method: str, task: str, metric: str) -> str:
+        s = pooled.get(method) if task == "average" else stats.get((task, method))
+        return format_interval(s.metrics[metric], metric) if s is not None else "not run"
+
+    def table(paper: Mapping[str, Mapping[str, float]], metric: str, unit: str, only: Sequence[str]) -> str:
+        head = "| method | " + " | ".join(f"{TASK_NAMES.get(c, 'Average')} paper | sim" for c in columns) + " |"
+        lines = [head, "|---|" + "---|---|" * len(columns)]
+        for m in only:
+            cells = []
+            for c in columns:
+                p = paper.get(m, {}).get(c)
+                cells.append(("-" if p is None else f"{p:g}{unit}") + " | " + sim(m, c, metric))
+            lines.append(f"| {METHOD_NAMES.get(m, m)} | " + " | ".join(cells) + " |")
+        return "\n".join(lines) + "\n"
+
+    return ("### Task progress\n\n" + table(PAPER_PROGRESS, "task_progress", "%", methods)
+            + "\n### API calls per subtask\n\n" + table(PAPER_API_CALLS, "api_calls_per_subtask", "", methods)
+            + "\n### Memory hit rate\n\n" + table(PAPER_MEMORY_HIT, "memory_hit_rate", "%", methods))

@@ -32,9 +32,12 @@ from hime.schema import ACTION_DIM, Observation
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 try:
-    from hime.policies import tvshim  # noqa: F401  (before anything imports torchvision)
-
     import torch
+
+    from hime.policies import tvshim
+
+    tvshim.install()  # before lerobot imports torchvision (idempotent; the import already ran it)
+
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.configs.types import FeatureType
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors

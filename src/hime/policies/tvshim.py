@@ -23,7 +23,7 @@ def install() -> None:
     import torch
 
     try:
-        import torchvision  # noqa: F401
+        import torchvision
         return
     except RuntimeError as e:
         if "torchvision::nms" not in str(e):

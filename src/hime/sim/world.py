@@ -470,3 +470,30 @@ class SimWorld:
             mujoco.mj_forward(model, data)
 
         self._call(move)
+
+
+class WorldView:
+    """The narrow, read-only window the scripted skills get: what a policy could see on the table.
+
+    It exposes object positions and what lies in each place (a skilled VLA sees where things
+    are) but none of a task's hidden facts (recipe, preference, events) and nothing that mutates.
+    """
+
+    def __init__(self, world: SimWorld) -> None:
+        self._world = world
+
+    @property
+    def places(self) -> list[str]:
+        return list(self._world.layout.places)
+
+    def contents(self, place: str) -> list[str]:
+        return self._world.contents(place)
+
+    def object_xyz(self, obj_id: str) -> np.ndarray:
+        return self._world.object_xyz(obj_id)
+
+    def free_slot(self, place: str) -> np.ndarray:
+        return self._world.free_slot(place)
+
+    def holding(self) -> str | None:
+        return self._world.holding()

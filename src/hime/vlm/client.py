@@ -82,8 +82,14 @@ class RequestStat:
 def encode_jpeg(image: np.ndarray, quality: int = JPEG_QUALITY) -> str:
     """An HxWx3 (or HxW) uint8 array as a `data:image/jpeg;base64,...` URL."""
     array = np.asarray(image)
-    if array.dtype != np.uint8 or array.ndim not in (2, 3) or (array.ndim == 3 and array.shape[2] not in (1, 3)):
-        raise ValueError(f"image parts must be HxWx3 uint8 arrays, got shape {array.shape} dtype {array.dtype}")
+    if (
+        array.dtype != np.uint8
+        or array.ndim not in (2, 3)
+        or (array.ndim == 3 and array.shape[2] not in (1, 3))
+    ):
+        raise ValueError(
+            f"image parts must be HxWx3 uint8 arrays, got shape {array.shape} dtype {array.dtype}"
+        )
     if array.ndim == 3 and array.shape[2] == 1:
         array = array[:, :, 0]
     buf = io.BytesIO()
@@ -199,7 +205,9 @@ class OpenAIClient:
             )
             text, finish = _message_text(outcome.data, safe_url(self.base_url))
         except VLMError as exc:
-            self._record(role, False, 0.0, time.monotonic() - start, 0, images=images, error=type(exc).__name__)
+            self._record(
+                role, False, 0.0, time.monotonic() - start, 0, images=images, error=type(exc).__name__
+            )
             raise
         usage = outcome.data.get("usage") if isinstance(outcome.data.get("usage"), dict) else {}
         result = ChatResult(
@@ -226,7 +234,9 @@ class OpenAIClient:
         return result
 
     def _record(self, role: str, ok: bool, latency: float, wall: float, attempts: int, **extra: Any) -> None:
-        self.stats.append(RequestStat(role=role, ok=ok, latency_s=latency, wall_s=wall, attempts=attempts, **extra))
+        self.stats.append(
+            RequestStat(role=role, ok=ok, latency_s=latency, wall_s=wall, attempts=attempts, **extra)
+        )
 
     def stats_summary(self) -> dict[str, Any]:
         """Counts, token totals and latency percentiles of the requests so far (for the trace/summary)."""
@@ -242,7 +252,9 @@ class OpenAIClient:
             "completion_tokens": sum(s.completion_tokens for s in ok),
             "images": sum(s.images for s in ok),
             "latency_p50_s": statistics.median(latencies) if latencies else None,
-            "latency_p95_s": latencies[min(len(latencies) - 1, int(0.95 * len(latencies)))] if latencies else None,
+            "latency_p95_s": latencies[min(len(latencies) - 1, int(0.95 * len(latencies)))]
+            if latencies
+            else None,
         }
         return summary
 
@@ -259,7 +271,11 @@ class OpenAIClient:
         flag = f"--{self.name}-url" if self.name in ("planner", "sentry", "embed") else "the endpoint URL"
         try:
             data, _ = await get_json(
-                self._http, f"{self.base_url}/models", cfg=self.cfg, limiter=self._limiter, what=f"{self.name} probe"
+                self._http,
+                f"{self.base_url}/models",
+                cfg=self.cfg,
+                limiter=self._limiter,
+                what=f"{self.name} probe",
             )
         except (EndpointUnreachable, VLMTimeout) as exc:
             raise EndpointUnreachable(
@@ -270,7 +286,9 @@ class OpenAIClient:
             ) from exc
         except VLMHTTPError as exc:
             if exc.status in (404, 405):
-                logger.warning("%s endpoint %s has no /models route; skipping the model check", self.name, shown)
+                logger.warning(
+                    "%s endpoint %s has no /models route; skipping the model check", self.name, shown
+                )
                 return []
             raise
         entries = data.get("data")
@@ -293,4 +311,3 @@ class OpenAIClient:
 
     async def __aexit__(self, *exc: object) -> None:
         await self.aclose()
-

@@ -135,7 +135,9 @@ async def request_json(
             failure = VLMTimeout(f"{what} to {shown} timed out ({reason})", url=shown, reason=reason)
         except httpx.ConnectError as exc:
             reason = _reason(exc, key)
-            failure = EndpointUnreachable(f"cannot reach {shown} ({what}): {reason}", url=shown, reason=reason)
+            failure = EndpointUnreachable(
+                f"cannot reach {shown} ({what}): {reason}", url=shown, reason=reason
+            )
         except httpx.TransportError as exc:  # resets, RemoteProtocolError, ReadError, WriteError
             reason = f"connection failed ({type(exc).__name__}: {_reason(exc, key)})"
             failure = EndpointUnreachable(f"{what} to {shown}: {reason}", url=shown, reason=reason)

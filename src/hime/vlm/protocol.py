@@ -158,9 +158,17 @@ class _Element:
         if not blocks:
             return None
         block = blocks[-1]
-        if not block.closed and block.end >= len(text.rstrip()):
+        if self.truncated(block, text):
             raise ProtocolError(f"truncated reply: <{self.label}> never closes")
         return block
+
+    def last_lenient(self, text: str, stop: re.Pattern[str] | None = None) -> _Block | None:
+        """Like `last`, but a truncated block is returned (the caller names what inside it was cut)."""
+        blocks = self.blocks(text, stop)
+        return blocks[-1] if blocks else None
+
+    def truncated(self, block: _Block, text: str) -> bool:
+        return not block.closed and block.end >= len(text.rstrip())
 
 
 _SUMMARY = _Element("summary", "summary")
@@ -513,14 +521,17 @@ def parse_planner_reply(text: str) -> PlannerReply:
     cleaned = _clean(text)
     body = cleaned.text
     summary_block = _SUMMARY.last(body, stop=_SECTION_STOP)
-    memops_block = _MEMOPS.last(body, stop=_SECTION_STOP)
+    memops_block = _MEMOPS.last_lenient(body, stop=_SECTION_STOP)
     plan_block = _PLAN.last(body)
-    _check_not_cut(body)
     rejected: list[str] = []
     if memops_block is not None:
-        ops = _parse_operations(memops_block.content, rejected, can_truncate=False)
+        cut = _MEMOPS.truncated(memops_block, body)
+        ops = _parse_operations(memops_block.content, rejected, can_truncate=cut)
+        if cut:  # no operation was left open: the cut fell between operations
+            raise ProtocolError("truncated reply: <memory_operations> never closes")
     else:  # bare <operation> elements without the wrapper
         ops = _parse_operations(body, rejected, stop=_SECTION_STOP, can_truncate=True)
+    _check_not_cut(body)
     plan = _parse_plan(plan_block.content, rejected) if plan_block is not None else None
     if plan_block is None and memops_block is None and not ops and not rejected:
         hint = " (the reply is an unclosed <think> block)" if cleaned.unclosed_think else ""
@@ -585,16 +596,16 @@ def parse_transient_reply(text: str) -> PlannerReply:
             complete = True
         elif word not in _FALSE_WORDS:
             raise ProtocolError(f"<is_complete> is neither true nor false: {word[:40]!r}")
-    subtask = clean_subtask_text(subtask_block.content)[0] if subtask_block is not None else ""
+    subtask, note = clean_subtask_text(subtask_block.content) if subtask_block is not None else ("", None)
     if _is_nullish(subtask):
-        subtask = ""
+        subtask, note = "", None
     if not complete and not subtask:
         if subtask_block is None:
             hint = " (the reply is an unclosed <think> block)" if cleaned.unclosed_think else ""
             raise ProtocolError(f"not the protocol: no <subtask> in the reply{hint}")
         raise ProtocolError("empty <subtask> while <is_complete> is false")
     status: PlanStatus = "done" if complete else "current"
-    plan = PlanList(items=[PlanItem(status=status, text=subtask or _COMPLETE_TEXT)])
+    plan = PlanList(items=[PlanItem(status=status, text=subtask or _COMPLETE_TEXT, note=note)])
     summary = _decode(summary_block.content).strip() if summary_block is not None else ""
     return PlannerReply(summary=summary, plan=plan, raw=text)
 
