@@ -10,14 +10,13 @@ known by hand.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from PIL import Image
 
-from hime.eval.runner import TrialSpec
+from hime.eval.runner import TrialSpec, hime_run_command
 from hime.schema import EpisodeSummary
 
 
@@ -102,34 +101,52 @@ def write_trial(grid: Path, spec: TrialSpec, **kwargs: Any) -> Path:
 
 
 FAKE_TRIAL = r"""
-import json, sys, time
+import argparse, json, sys, time
 from pathlib import Path
-task, method, seed, out, log = sys.argv[1], sys.argv[2], int(sys.argv[3]), Path(sys.argv[4]), sys.argv[5]
-with open(log, "a") as f:
-    f.write(f"{task} {method} {seed}\n")
-if method == "crash":
+p = argparse.ArgumentParser()
+p.add_argument("--task", required=True)
+p.add_argument("--method", required=True)
+p.add_argument("--seed", type=int, required=True)
+p.add_argument("--out", type=Path, required=True)
+p.add_argument("--set", action="append", default=[])
+p.add_argument("--max-steps", type=int)
+args = p.parse_args(sys.argv[2:])
+with open(sys.argv[1], "a") as f:
+    f.write(json.dumps({"task": args.task, "method": args.method, "seed": args.seed, "set": args.set,
+                        "max_steps": args.max_steps}) + "\n")
+if args.method == "crash":
     print("Traceback: boom in the fake runtime", file=sys.stderr)
     sys.exit(1)
-if method == "hang":
+if args.method == "hang":
     time.sleep(60)
+out = args.out
 out.mkdir(parents=True, exist_ok=True)
-done = seed % 3 + 1
-summary = dict(task=task, method=method, seed=seed, steps=100, subtasks_total=3, subtasks_done=done,
-    task_progress=done / 3, planner_requests=2 * done, planner_invocations=done,
-    api_calls_per_subtask=2 * done / 3, sentry_requests=5, memory_hit_rate=None, memory_size=seed,
+done = args.seed % 3 + 1
+summary = dict(task=args.task, method=args.method, seed=args.seed, steps=100, subtasks_total=3,
+    subtasks_done=done, task_progress=done / 3, planner_requests=2 * done, planner_invocations=done,
+    api_calls_per_subtask=2 * done / 3, sentry_requests=5, memory_hit_rate=None, memory_size=args.seed,
     wall_s=0.01, control_lateness_p50_ms=0.0, control_lateness_p99_ms=0.0, control_missed_ticks=0,
     terminated="plan_complete", faults={})
-(out / "trace.jsonl").write_text(json.dumps({"event": "gt_progress", "step": 1, "t": 0.1,
-                                             "done": done, "total": 3}) + "\n")
+window = [s.split("=")[1] for s in args.set if s.startswith("sentry_window=")]
+verdicts = [{"event": "sentry_verdict", "step": 10, "t": 1.0, "done": True, "truth": window != ["1"]}]
+events = [{"event": "gt_progress", "step": 1, "t": 0.1, "done": done, "total": 3}, *verdicts]
+(out / "trace.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
 (out / "summary.json").write_text(json.dumps(summary))
 """
 
 
 def fake_command_factory(log: Path):
-    """A trial command that is a real subprocess answering like the runtime (a fake response)."""
+    """The runtime's real command line, answered by a tiny script instead of the simulator (a fake
+    response: the runner's subprocess machinery and the CLI arguments are the real ones)."""
 
     def factory(spec: TrialSpec, trial_dir: Path) -> list[str]:
-        return [sys.executable, "-c", FAKE_TRIAL, spec.task, spec.method, str(spec.seed), str(trial_dir),
-                str(log)]
+        command = hime_run_command(spec, trial_dir)
+        assert command[1:3] == ["-m", "hime.run"]
+        return [command[0], "-c", FAKE_TRIAL, str(log), *command[3:]]
 
     return factory
+
+
+def ran(log: Path) -> list[dict[str, Any]]:
+    """The trials the fake runtime saw, in the order they started."""
+    return [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []

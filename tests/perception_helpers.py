@@ -7,11 +7,15 @@ noise, so the colour logic is exercised before (and independently of) the MuJoCo
 from __future__ import annotations
 
 import io
+from dataclasses import dataclass, field
 
 import numpy as np
 from PIL import Image
 
-from hime.sim import catalog
+from hime.sim import catalog, scene, skills
+from hime.sim.perception import INGREDIENTS, TOYS
+from hime.sim.scene import ObjectPlacement, SceneLayout
+from hime.sim.world import SimWorld, WorldView
 
 SIZE = 224
 
@@ -89,3 +93,168 @@ def plate_view(items: list[str], rng: np.random.Generator) -> np.ndarray:
         ang = 2 * np.pi * k / max(1, len(items))
         disc(img, 112 + 45 * np.sin(ang), 112 + 45 * np.cos(ang), 20, catalog.OBJECTS[name].rgb)
     return finish(img, rng)
+
+
+# --------------------------------------------------------------------------------------------
+# real renders: small task-like episodes driven by the scripted skills, with the world's truth
+#
+# The tests may read the simulator's state (it is the oracle that grades perception); the
+# perception module itself never does.
+
+TOY_SPOTS = [(x, y) for x in (0.37, 0.42) for y in (-0.10, -0.03, 0.04)]
+"""Free table positions in front of the boxes (clear of the plate at y=0.17)."""
+
+
+@dataclass
+class Shot:
+    """One rendered frame pair and what was truly there."""
+
+    wrist: np.ndarray
+    front: np.ndarray
+    subtask: str
+    last: bool
+    """Final frame of its subtask (the arm at rest after the skill)."""
+    held: str | None
+    looking_into: str | None
+    over: str | None
+    """The place under the fingertip (any height), from the world's geometry."""
+    at_home: bool
+    on_table: dict[str, str]
+    """Object kind -> place for objects resting outside boxes and bowls (what the front view can see)."""
+    inside: dict[str, list[str]]
+    """Box/bowl -> kinds resting in it."""
+    recipe: dict[str, int] | None
+    places: list[str]
+
+
+@dataclass
+class Episode:
+    task: str
+    seed: int
+    layout: SceneLayout
+    subtasks: list[str]
+    vocabulary: list[str]
+    shots: list[Shot] = field(default_factory=list)
+
+
+def object_search(seed: int) -> Episode:
+    rng = np.random.default_rng(seed)
+    boxes = ["left box", "middle box", "right box"]
+    kinds = [str(k) for k in rng.choice(TOYS, size=3, replace=False)]
+    objs = [
+        ObjectPlacement(id=k, kind=k, xyz=(*catalog.PLACES[b].xyz[:2], scene.FLOOR_Z + scene.rest_height(k)))
+        for k, b in zip(kinds, boxes, strict=True)
+    ]
+    pair = [int(i) for i in rng.choice(3, size=2, replace=False)]
+    spots = _pick(rng, TOY_SPOTS, 2)
+    for i, (x, y) in zip(pair, spots, strict=True):
+        k = kinds[i]
+        objs.append(ObjectPlacement(id=f"{k}#1", kind=k, xyz=(x, y, scene.rest_height(k) + 0.001)))
+    fav = kinds[int(rng.integers(3))]
+    subtasks = [f"inspect {b}" for b in boxes]
+    subtasks += [f"pick up {kinds[i]} from table and place it to {boxes[i]}" for i in pair]
+    subtasks += [f"pick up {fav} from {boxes[kinds.index(fav)]} and place it to plate", "reset"]
+    layout = SceneLayout(places=[*boxes, "plate", "table"], objects=objs)
+    return Episode("object_search", seed, layout, subtasks, list(TOYS))
+
+
+def counting(seed: int) -> Episode:
+    rng = np.random.default_rng(seed)
+    plates = ["left plate", "middle plate", "right plate"]
+    ings = [str(k) for k in rng.choice(INGREDIENTS, size=3, replace=False)]
+    objs = []
+    for ing, plate in zip(ings, plates, strict=True):
+        px, py, _ = catalog.PLACES[plate].xyz
+        for j, (dx, dy) in enumerate(scene.slots(plate)[:4]):
+            objs.append(ObjectPlacement(id=f"{ing}#{j}", kind=ing,
+                                        xyz=(px + dx, py + dy, scene.floor_z(plate) + scene.rest_height(ing) + 0.001)))
+    n_rows = int(rng.integers(1, 4))
+    recipe = {ing: int(rng.integers(1, 4)) for ing in ings[:n_rows]}
+    picks = [ing for ing, n in recipe.items() for _ in range(n)][:3]
+    subtasks = ["inspect recipe card"]
+    subtasks += [f"pick up {ing} from {plates[ings.index(ing)]} and place it to bowl" for ing in picks]
+    layout = SceneLayout(places=["recipe card", *plates, "bowl"], objects=objs, recipe=recipe)
+    return Episode("counting", seed, layout, subtasks, list(INGREDIENTS))
+
+
+def rearrangement(seed: int) -> Episode:
+    rng = np.random.default_rng(seed)
+    spots = ["spot 1", "spot 2", "spot 3", "spot 4"]
+    kinds = [str(k) for k in rng.choice(TOYS, size=3, replace=False)]
+    where = [str(s) for s in rng.choice(spots, size=3, replace=False)]
+    objs = [
+        ObjectPlacement(id=k, kind=k, xyz=(*catalog.PLACES[s].xyz[:2], scene.rest_height(k) + 0.001))
+        for k, s in zip(kinds, where, strict=True)
+    ]
+    special = int(rng.integers(3))
+    subtasks = [f"pick up {k} from {s} and place it to storage box" for k, s in zip(kinds, where, strict=True)]
+    subtasks += [
+        f"pick up {k} from storage box and place it to {'plate' if i == special else where[i]}"
+        for i, k in enumerate(kinds)
+    ]
+    layout = SceneLayout(places=[*spots, "storage box", "plate", "table"], objects=objs)
+    return Episode("rearrangement", seed, layout, subtasks, list(TOYS))
+
+
+TASKS = {"object_search": object_search, "counting": counting, "rearrangement": rearrangement}
+
+
+def _pick(rng: np.random.Generator, items: list, n: int) -> list:
+    return [items[i] for i in rng.choice(len(items), size=n, replace=False)]
+
+
+def _over(world: SimWorld) -> str | None:
+    """The place whose footprint holds the fingertip's xy (containers before flat places)."""
+    tcp = world.tcp_pose()
+    xy = np.asarray(tcp)[:2, 3] if np.ndim(tcp) == 2 else np.asarray(tcp)[:2]
+    for name in sorted(world.layout.places, key=lambda n: catalog.PLACES[n].kind == "spot"):
+        if name == "table":
+            continue
+        pl = catalog.PLACES[name]
+        if float(np.max(np.abs(xy - np.asarray(pl.xyz[:2])))) <= scene.footprint(name):
+            return name
+    return None
+
+
+def _shot(world: SimWorld, ep: Episode, subtask: str, last: bool) -> Shot:
+    obs = world.observe()
+    on_table: dict[str, str] = {}
+    inside: dict[str, list[str]] = {}
+    for oid in world.object_ids:
+        place = world.place_of(oid)
+        if place is None:
+            continue
+        kind = scene.kind_of(oid)
+        if catalog.PLACES[place].kind in ("box", "bowl"):
+            inside.setdefault(place, []).append(kind)
+        else:
+            on_table.setdefault(kind, place)
+    held = world.holding()
+    return Shot(
+        wrist=obs.images["wrist"], front=obs.images["front"], subtask=subtask, last=last,
+        held=scene.kind_of(held) if held else None, looking_into=world.looking_into(), over=_over(world),
+        at_home=world.at_home(), on_table=on_table, inside=inside, recipe=ep.layout.recipe,
+        places=list(ep.layout.places),
+    )
+
+
+def run_episode(ep: Episode, stride: int = 8) -> Episode:
+    """Execute the episode's subtasks with the scripted skills, keeping every `stride`-th frame."""
+    world = SimWorld(ep.layout, seed=ep.seed)
+    world.connect()
+    try:
+        ep.shots.append(_shot(world, ep, "start", True))
+        for text in ep.subtasks:
+            skill = skills.parse_subtask(text)
+            assert skill is not None, text
+            s = world.joints()
+            traj = skills.plan(skill, s[:6], float(s[6]), WorldView(world))
+            assert traj is not None, f"seed {ep.seed}: cannot plan {text!r}"
+            for i, row in enumerate(traj.actions):
+                world.act(row)
+                if i % stride == stride - 1 and i < len(traj.actions) - 1:
+                    ep.shots.append(_shot(world, ep, text, False))
+            ep.shots.append(_shot(world, ep, text, True))
+    finally:
+        world.disconnect()
+    return ep

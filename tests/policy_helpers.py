@@ -96,3 +96,91 @@ def save_tiny_act(path: object, *, image_hw: tuple[int, int] = (96, 96), cameras
     pre.save_pretrained(path)
     post.save_pretrained(path)
     return policy
+
+
+class LoopbackOpenPIServer:
+    """An openpi-style websocket policy server on 127.0.0.1, written from openpi's server.
+
+    Its msgpack-numpy codec is written out here by hand (the bytes-keyed `__ndarray__` maps
+    openpi's `msgpack_numpy` produces), independent of hime's, so a symmetric bug on the client
+    side cannot pass. Each request is recorded decoded; `reply(request) -> actions` makes the
+    answer. `drop_after` closes the connection after that many replies (a network drop);
+    `fail_on` answers those request numbers with a traceback text frame and closes, as openpi does.
+    """
+
+    def __init__(self, reply=None, *, port: int = 0, metadata: dict | None = None, api_key: str | None = None,
+                 drop_after: int | None = None, fail_on: set[int] | None = None) -> None:
+        from websockets.sync.server import serve
+
+        self.reply = reply or (lambda req: np.tile(np.arange(ACTION_DIM, dtype=np.float32), (10, 1)))
+        self.metadata = metadata if metadata is not None else {"action_horizon": 10, "robot": "wx250s"}
+        self.api_key = api_key
+        self.drop_after = drop_after
+        self.fail_on = fail_on or set()
+        self.requests: list[dict] = []
+        self.headers: list[str | None] = []
+        self.connections = 0
+        self._server = serve(self._handle, "127.0.0.1", port, compression=None, max_size=None,
+                             process_request=self._check_key)
+        self.port = self._server.socket.getsockname()[1]
+        self._thread = threading.Thread(target=self._server.serve_forever, daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._server.shutdown()
+        self._thread.join(5)
+
+    def __enter__(self) -> LoopbackOpenPIServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # openpi's wire format, by hand
+    @staticmethod
+    def pack(obj: object) -> bytes:
+        import msgpack
+
+        def default(o: object) -> object:
+            if isinstance(o, np.ndarray):
+                return {b"__ndarray__": True, b"data": o.tobytes(), b"dtype": o.dtype.str, b"shape": o.shape}
+            raise TypeError(type(o))
+
+        return msgpack.packb(obj, default=default)
+
+    @staticmethod
+    def unpack(data: bytes) -> dict:
+        import msgpack
+
+        def hook(d: dict) -> object:
+            if b"__ndarray__" in d:
+                return np.ndarray(buffer=d[b"data"], dtype=np.dtype(d[b"dtype"]), shape=d[b"shape"])
+            return d
+
+        return msgpack.unpackb(data, object_hook=hook)
+
+    def _check_key(self, connection, request):  # type: ignore[no-untyped-def]
+        header = request.headers.get("Authorization")
+        self.headers.append(header)
+        if self.api_key is not None and header != f"Api-Key {self.api_key}":
+            import http
+
+            return connection.respond(http.HTTPStatus.UNAUTHORIZED, "bad key\n")
+        return None
+
+    def _handle(self, ws) -> None:  # type: ignore[no-untyped-def]
+        self.connections += 1
+        ws.send(self.pack(self.metadata))
+        for replies, message in enumerate(ws, start=1):
+            request = self.unpack(message)
+            n = len(self.requests)
+            self.requests.append(request)
+            if n in self.fail_on:
+                ws.send("Traceback (most recent call last):\n  File ...\nValueError: state has 6 dims, expected 7\n")
+                ws.close(1011, "Internal server error. Traceback included in previous frame.")
+                return
+            ws.send(self.pack({"actions": np.asarray(self.reply(request)),
+                               "server_timing": {"infer_ms": 1.5}}))
+            if self.drop_after is not None and replies >= self.drop_after:
+                ws.close()
+                return

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from eval_helpers import fake_command_factory
+from eval_helpers import fake_command_factory, ran
+from hime.eval.__main__ import main
 from hime.eval.report import collect_rows
 from hime.eval.runner import TrialSpec, grid_specs, hime_run_command, run_grid
 
@@ -17,7 +18,7 @@ QUIET = Console(quiet=True)
 
 
 def _ran(log: Path) -> list[str]:
-    return log.read_text().splitlines() if log.exists() else []
+    return [f"{r['task']} {r['method']} {r['seed']}" for r in ran(log)]
 
 
 def test_resume_runs_only_the_unfinished_trials(tmp_path: Path) -> None:
@@ -91,3 +92,26 @@ def test_the_real_command_is_the_runtime_cli(tmp_path: Path) -> None:
     assert cmd[3:] == ["--task", "rearrangement", "--method", "fifo", "--seed", "7", "--out",
                        str(tmp_path / "t"), "--max-steps", "300"]
     assert spec.directory(tmp_path) == tmp_path / "trials" / "rearrangement" / "fifo" / "seed7"
+
+
+def test_cli_runs_the_grid_and_the_sentry_analysis_with_the_runtime_arguments(tmp_path: Path) -> None:
+    out, log = tmp_path / "grid", tmp_path / "ran.log"
+    argv = ["--tasks", "counting", "--methods", "hime,fifo", "--trials", "2", "--sentry-windows", "1,8",
+            "--analysis-trials", "1", "--max-steps", "300", "--jobs", "2", "--no-progress", "--out", str(out)]
+    assert main(argv, command_factory=fake_command_factory(log)) == 0
+    trials = ran(log)
+    assert len(trials) == 4 + 2
+    assert all(t["max_steps"] == 300 for t in trials)
+    assert sorted(t["set"] for t in trials if t["set"]) == [["sentry_window=1"], ["sentry_window=8"]]
+    assert (out / "trials" / "counting" / "fifo" / "seed1" / "summary.json").exists()
+    assert (out / "sentry" / "trials" / "counting" / "hime-w8" / "seed0" / "summary.json").exists()
+    analyses = (out / "analyses.md").read_text()
+    assert "| 1 | 1 | 1 | 0 | 1 | 0 | 0 | 0% | - |" in analyses  # the fake's window-1 Sentry is wrong
+    assert "| 8 | 1 | 1 | 1 | 0 | 0 | 0 | 100% | 100% |" in analyses
+    assert (out / "table.md").exists() and (out / "results.csv").exists()
+    invocations = [json.loads(line) for line in (out / "invocations.jsonl").read_text().splitlines()]
+    assert invocations[0]["ran"] == 4 and invocations[0]["wall_s"] >= 0
+    # run again: everything is finished, nothing runs
+    log.unlink()
+    assert main(argv, command_factory=fake_command_factory(log)) == 0
+    assert ran(log) == []

@@ -115,7 +115,8 @@ def test_past_records_rank_below_current(factory: Factory) -> None:
     cur = mem.create(["middle box"], "holds the yellow duck")
     assert [r.id for r in mem.query("middle box")] == [cur, past]
     mem.update(cur, tags=["middle box", "outdated"])
-    assert mem.query("middle box")[-1].id == cur
+    new = mem.create(["middle box"], "holds the red block")
+    assert [r.id for r in mem.query("middle box")] == [new, cur, past]  # past ones newest first
 
 
 # -- failures leave memory unchanged --------------------------------------------------------

@@ -94,7 +94,6 @@ class AgentConfig(BaseModel):
     periodic_every: int | None = Field(None, ge=1)
     fallback_every: int | None = Field(300, ge=1)
     pending_policy: Literal["hold", "continue"] = "hold"
-    two_turn: bool = True
     reask_on_error: int = Field(1, ge=0)
     # Contextual memory
     memory: MemoryPolicy = "active"
@@ -157,13 +156,13 @@ METHODS: dict[str, dict[str, Any]] = {
                        "planner_frame_mode": "recent", "pending_policy": "continue"},
     "transient": {"sentry_enabled": False, "periodic_every": PERIODIC_EVERY, "planner_kind": "transient",
                   "memory": "none", "planner_frame_mode": "latest", "planner_frames": 1,
-                  "two_turn": False, "pending_policy": "continue"},
+                  "pending_policy": "continue"},
     "transient_sentry": {"planner_kind": "transient", "memory": "none", "planner_frame_mode": "latest",
-                         "planner_frames": 1, "two_turn": False},
+                         "planner_frames": 1},
     "flat_memory": {"sentry_enabled": False, "periodic_every": PERIODIC_EVERY, "planner_kind": "flat",
-                    "memory": "flat", "planner_frame_mode": "recent", "two_turn": False,
+                    "memory": "flat", "planner_frame_mode": "recent",
                     "pending_policy": "continue"},
-    "oracle": {"planner_kind": "oracle", "memory": "none", "two_turn": False},
+    "oracle": {"planner_kind": "oracle", "memory": "none"},
     "only_text": {"modality": "text_only"},
     "only_image": {"modality": "image_only"},
     "no_management": {"memory": "append_only"},

@@ -29,6 +29,20 @@ class VLMError(HimeError):
         self.url = url
         self.reason = reason
 
+    def __reduce__(self) -> tuple[object, ...]:
+        """Pickle with the attributes (keyword-only arguments defeat Exception's default pickling).
+
+        Errors cross process boundaries when the evaluation runner uses worker processes.
+        """
+        return (_rebuild, (type(self), self.args, self.__dict__))
+
+
+def _rebuild(cls: type[VLMError], args: tuple[object, ...], state: dict[str, object]) -> VLMError:
+    error = cls.__new__(cls)
+    Exception.__init__(error, *args)
+    error.__dict__.update(state)
+    return error
+
 
 class EndpointUnreachable(VLMError):
     """Raised when connecting fails (refused, DNS, reset) on every attempt or at the start-up probe."""

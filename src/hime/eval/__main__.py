@@ -28,7 +28,7 @@ from hime.eval.report import (
     sentry_window_report,
     write_grid_report,
 )
-from hime.eval.runner import TrialOutcome, TrialSpec, grid_specs, run_grid
+from hime.eval.runner import CommandFactory, TrialOutcome, TrialSpec, grid_specs, hime_run_command, run_grid
 
 TASKS = ("object_search", "counting", "rearrangement")
 SCALABILITY_TASK = "object_search"
@@ -90,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, command_factory: CommandFactory = hime_run_command) -> int:
+    """The CLI; `command_factory` turns a trial into its command line (a test may answer it)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -130,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             console.print(f"[bold]{grid_dir}[/bold]: {len(specs)} trials, {args.jobs} at a time")
             started = time.monotonic()
             outcomes = run_grid(specs, grid_dir, jobs=args.jobs, timeout_s=args.timeout, console=console,
-                                progress=not args.no_progress)
+                                progress=not args.no_progress, command_factory=command_factory)
             _log_invocation(grid_dir, outcomes, time.monotonic() - started, args.jobs)
             failed += sum(o.status == "failed" for o in outcomes)
 

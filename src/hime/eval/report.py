@@ -205,7 +205,8 @@ def plot_grouped(
             ys.append(iv.mean * scale)
             errs.append((0.0, 0.0) if math.isnan(iv.low) else ((iv.mean - iv.low) * scale, (iv.high - iv.mean) * scale))
         yerr = [[e[0] for e in errs], [e[1] for e in errs]]
-        ax.bar(xs, ys, width, yerr=yerr, capsize=2, label=METHOD_NAMES.get(method, method))
+        ax.bar(xs, ys, width, yerr=yerr, capsize=2, error_kw={"elinewidth": 0.8, "ecolor": "#444"},
+               label=METHOD_NAMES.get(method, method))
     ax.set_xticks(range(len(groups)), [g[0] for g in groups])
     ax.set_ylabel(METRIC_TITLES.get(metric, metric) + (" (%)" if scale == 100.0 else ""))
     if scale == 100.0:

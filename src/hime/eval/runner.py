@@ -73,6 +73,15 @@ def hime_run_command(spec: TrialSpec, trial_dir: Path) -> list[str]:
             "--seed", str(spec.seed), "--out", str(trial_dir), *spec.args]
 
 
+def trial_env() -> dict[str, str]:
+    """The harness's environment, with one BLAS/OpenMP thread per trial unless the user chose:
+    J trials already use J cores, and nested thread pools on a small machine only thrash."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(name, "1")
+    return env
+
+
 def is_finished(trial_dir: Path) -> bool:
     return read_summary(trial_dir) is not None
 
@@ -150,7 +159,7 @@ async def _run_trial(
         try:
             proc = await asyncio.create_subprocess_exec(
                 *command, stdout=stdout, stderr=stderr, stdin=asyncio.subprocess.DEVNULL,
-                start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                start_new_session=True, env=trial_env(),
             )
         except OSError as exc:
             stderr.write(f"cannot start {command[:1]}: {exc}\n".encode())

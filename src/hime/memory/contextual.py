@@ -26,6 +26,7 @@ mirror is updated only after the write succeeded.
 
 from __future__ import annotations
 
+import heapq
 import logging
 import re
 import shutil
@@ -119,8 +120,9 @@ class _Write:
 
 
 def _rank(hit: Hit) -> tuple[int, bool, float, int]:
-    """Tag hits before text hits; within a kind, current before past, then by similarity."""
-    return (-hit.tier, hit.record.is_past, -hit.score, hit.record.id)
+    """Tag hits before text hits; within a kind, current before past, then by similarity, then
+    newest first (an exact tag match ties at 1.0, and the newer fact is the likelier current)."""
+    return (-hit.tier, hit.record.is_past, -hit.score, -hit.record.id)
 
 
 def tag_key(tag: str) -> str:
@@ -151,7 +153,9 @@ def document(record: MemoryRecord) -> str:
 
 
 class ContextualMemory:
-    """See the module docstring. Thread-safe (one lock); synchronous, called via to_thread."""
+    """See the module docstring. Thread-safe: writes and searches take one lock; `validate`,
+    `get`, `len` and `records` read an immutable snapshot without it, so the Planner can validate
+    on the event loop while a batch is being written in a worker thread."""
 
     def __init__(self, backend: VectorBackend, embedder: Embedder, *, policy: PolicyName = "active",
                  budget: int | None = None, images_dir: str | Path, tag_threshold: float | None = None,
@@ -267,8 +271,7 @@ class ContextualMemory:
         return list(record.history)
 
     def records(self, *, include_deleted: bool = False) -> list[MemoryRecord]:
-        with self._lock:
-            out = list(self._live.values()) + (list(self._dead.values()) if include_deleted else [])
+        out = list(self._live.values()) + (list(self._dead.values()) if include_deleted else [])
         return sorted(out, key=lambda r: r.id)
 
     @property
@@ -300,14 +303,14 @@ class ContextualMemory:
                 exclude=set(self._dead), total=len(self._live))
             best: dict[int, Hit] = {}
             for term, vec, texts in zip(terms, vecs, text_hits, strict=True):
-                for hit in self._term_hits(term, vec, texts, candidates)[:k]:
+                for hit in self._term_hits(term, vec, texts, candidates, k):
                     old = best.get(hit.record.id)
                     if old is None or (hit.tier, hit.score) > (old.tier, old.score):
                         best[hit.record.id] = hit
         return sorted(best.values(), key=_rank)
 
     def _term_hits(self, term: str, vec: np.ndarray, texts: list[tuple[int, float]],
-                   candidates: set[int] | None) -> list[Hit]:
+                   candidates: set[int] | None, k: int) -> list[Hit]:
         def allowed(rid: int) -> bool:
             return rid in self._live and (candidates is None or rid in candidates)
 
@@ -326,7 +329,7 @@ class ContextualMemory:
         for rid, sim in texts:
             if sim >= self.text_threshold and allowed(rid) and rid not in hits:
                 hits[rid] = Hit(self._live[rid], "text", sim, term)
-        return sorted(hits.values(), key=_rank)
+        return heapq.nsmallest(k, hits.values(), key=_rank)
 
     def _ensure_tag_vectors(self) -> None:
         """Embed stored tags that have no vector yet (after a reopen); never a query term."""
@@ -381,8 +384,7 @@ class ContextualMemory:
         QUERY ops are neither: they are reads. Never touches the store."""
         valid: list[MemoryOperation] = []
         rejected: list[tuple[MemoryOperation, str]] = []
-        with self._lock:
-            live = set(self._live)
+        live = set(self._live)  # no lock: commits swap in new dicts, so this is a consistent snapshot
         for op in ops:
             if op.type == "QUERY":
                 continue
@@ -528,17 +530,21 @@ class ContextualMemory:
                  tag_vecs: dict[str, np.ndarray]) -> None:
         """Make a written batch visible; then drop keyframes no live record uses any more."""
         released: list[str] = []
+        live, dead = dict(self._live), dict(self._dead)
         for rid, (rec, deleted) in changed.items():
-            old = self._live.pop(rid, None)
+            old = live.pop(rid, None)
             if old is not None:
                 self._unindex_tags(old)
                 released += [old.image] if old.image else []
             if deleted:
-                self._dead[rid] = rec
+                dead[rid] = rec
                 released += [rec.image] if rec.image else []
             else:
-                self._live[rid] = rec
+                live[rid] = rec
                 self._index_tags(rec)
+        # Swapped in whole, so lock-free readers (validate on the event loop, len, get) never
+        # see a half-installed batch.
+        self._live, self._dead = live, dead
         self._next_id = next_id
         self._tag_vecs.update(tag_vecs)
         self._tag_matrix = None
@@ -582,9 +588,11 @@ class ContextualMemory:
             recs = [MemoryRecord(id=start + i, tags=clean_tags(t), text=x, created_step=step, updated_step=step,
                                  history=[RecordEvent(op="CREATE", step=step)]) for i, (t, x) in enumerate(records)]
             self.backend.bulk_load(recs, np.asarray(vectors, dtype=np.float32))
+            live = dict(self._live)
             for r in recs:
-                self._live[r.id] = r
+                live[r.id] = r
                 self._index_tags(r)
+            self._live = live
             self._next_id = start + len(recs)
             self._tag_matrix = None
             return [r.id for r in recs]

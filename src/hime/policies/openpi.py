@@ -41,8 +41,10 @@ DEFAULT_IMAGE_KEYS: dict[str, str] = {"front": "observation/image", "wrist": "ob
 """The LIBERO example's keys (224x224 uint8), which a pi0.5 fine-tune for a two-camera arm follows."""
 DEFAULT_STATE_KEY = "observation/state"
 
-# websockets >= 15 honours HTTP(S)_PROXY by default; a robot talks to its policy server directly.
-_NO_PROXY: dict[str, Any] = {"proxy": None} if "proxy" in inspect.signature(connect).parameters else {}
+# websockets >= 15 honours HTTP(S)_PROXY by default (a robot talks to its policy server directly);
+# websockets >= 17 wants `legacy=True` for a connection that is not a context manager.
+_CONNECT_PARAMS = inspect.signature(connect).parameters
+_CONNECT_KW: dict[str, Any] = {k: v for k, v in (("proxy", None), ("legacy", True)) if k in _CONNECT_PARAMS}
 
 
 # --- msgpack with numpy arrays, as openpi_client.msgpack_numpy ----------------------------------
@@ -143,7 +145,7 @@ class OpenPIPolicy:
         for attempt in range(1, self.connect_attempts + 1):
             try:
                 conn = connect(self.uri, compression=None, max_size=None, additional_headers=headers,
-                               open_timeout=self.open_timeout_s, **_NO_PROXY)
+                               open_timeout=self.open_timeout_s, **_CONNECT_KW)
             except websockets.exceptions.InvalidStatus as e:
                 status = e.response.status_code
                 if status in (401, 403):

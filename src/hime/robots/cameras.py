@@ -86,7 +86,7 @@ class RealSenseSource:
     def __init__(self, serial: str | None = None, *, width: int = 640, height: int = 480, fps: int = 30,
                  name: str = "front", timeout_ms: int = 1000) -> None:
         try:
-            import pyrealsense2 as rs  # noqa: PLC0415 - optional dependency, only for this camera
+            import pyrealsense2 as rs  # optional dependency, only for this camera
         except ImportError as exc:
             raise CameraError(
                 f"camera {name!r} is a RealSense but pyrealsense2 is not installed: `pip install pyrealsense2` "
@@ -145,7 +145,7 @@ class CaptureThread:
                 if raw is None:
                     continue  # a dropped frame; a long run of them shows as a stall
                 frame = square_resize(np.asarray(raw), self.size)
-            except Exception as exc:  # noqa: BLE001 - any failure of the source is reported by latest()
+            except Exception as exc:  # any failure of the source is reported by latest()
                 with self._cond:
                     self._error = f"{type(exc).__name__}: {exc}"
                     self._cond.notify_all()
@@ -177,7 +177,7 @@ class CaptureThread:
         self._thread.join(timeout=2.0)
         try:
             self.source.close()
-        except Exception as exc:  # noqa: BLE001 - closing must not mask the caller's error
+        except Exception as exc:  # closing must not mask the caller's error
             log.warning("closing camera %s: %s", self.name, exc)
 
 

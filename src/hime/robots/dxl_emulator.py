@@ -30,7 +30,7 @@ import termios
 import threading
 import time
 import tty
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -179,16 +179,27 @@ def items_for(model: str) -> dict[str, Item]:
 
 
 class ManualClock:
-    """A clock that moves only when told: `advance(dt)`. Thread-safe enough (float assignment)."""
+    """A clock that moves only when told (`advance(dt)`), until `free_run()` hands it to wall time.
+
+    The sim-dxl robot advances it one control period per step; its safe path, which waits for
+    the servos in wall time like on a real arm, switches it to free running.
+    """
 
     def __init__(self, t0: float = 0.0) -> None:
         self.t = t0
+        self._free_since: float | None = None
 
     def __call__(self) -> float:
+        if self._free_since is not None:
+            return self.t + time.monotonic() - self._free_since
         return self.t
 
     def advance(self, dt: float) -> None:
         self.t += dt
+
+    def free_run(self) -> None:
+        if self._free_since is None:
+            self._free_since = time.monotonic()
 
 
 @dataclass
@@ -337,7 +348,7 @@ class Servo:
         if values.get("torque_enable") and self.get("hardware_error_status") & self.get("shutdown"):
             self.set("torque_enable", 0)
             return ERR_RESULT
-        if "torque_enable" in values and values["torque_enable"]:
+        if values.get("torque_enable"):
             self._t = self.clock()
         return 0
 
@@ -411,7 +422,7 @@ class ServoChain:
         with self.lock:
             return self._dispatch(dxl_id, inst, params)
 
-    def _dispatch(self, dxl_id: int, inst: int, p: bytes) -> list[bytes]:  # noqa: C901 - one table of cases
+    def _dispatch(self, dxl_id: int, inst: int, p: bytes) -> list[bytes]:  # one table of cases
         u16 = lambda i: int.from_bytes(p[i : i + 2], "little")  # noqa: E731
         if inst == 0x01:  # PING
             ids = sorted(self.servos) if dxl_id == BROADCAST_ID else [dxl_id]
@@ -652,20 +663,22 @@ class DxlEmulator:
 
 
 def build_chain(table: ArmTable, *, clock: Callable[[], float] = time.monotonic, configured: bool = True,
-                pose: Literal["sleep", "home"] = "sleep", shadow_error: int = 6) -> ServoChain:
+                pose: Literal["sleep", "home"] | Sequence[float] = "sleep", gripper: float = 0.5,
+                shadow_error: int = 6) -> ServoChain:
     """Servos laid out as `table`. `configured=True`: EEPROM as Interbotix ships the arm.
 
-    The arm starts resting in its sleep pose; each shadow's shaft reads `shadow_error` pulses off
-    its master (real horns are never aligned exactly), which the driver's calibration removes.
+    The arm starts at `pose` (its sleep pose by default, or 6 joint angles), the gripper at
+    opening `gripper`; each shadow's shaft reads `shadow_error` pulses off its master (real horns
+    are never aligned exactly), which the driver's calibration removes.
     """
-    q = dict(zip(table.joint_names, (*(table.sleep if pose == "sleep" else table.home), 0.0), strict=True))
+    q6 = table.sleep if pose == "sleep" else table.home if pose == "home" else tuple(pose)  # type: ignore[arg-type]
     geom = table.gripper_geometry
+    q = dict(zip(table.joint_names, (*q6, geom.opening_to_theta(gripper)), strict=True))
     stops = (rad_to_pulse(geom.opening_to_theta(0.0)), rad_to_pulse(geom.opening_to_theta(1.0)))
     servos = []
     for m in table.motors:
         master = table.by_id(m.shadow_of) if m.shadow_of is not None else m
-        raw = float(rad_to_pulse(q[master.name]) if master.name != table.gripper else rad_to_pulse(
-            geom.opening_to_theta(0.5)))
+        raw = float(rad_to_pulse(q[master.name]))
         if m.shadow_of is not None:
             raw += shadow_error
         s = Servo(m.id, m.model, clock, raw=raw,

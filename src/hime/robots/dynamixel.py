@@ -60,11 +60,11 @@ class _PortHandler(sdk.PortHandler):
         super().__init__(port_name)
         self.latency_ms = latency_ms
 
-    def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK API
+    def setPacketTimeout(self, packet_length: int) -> None:  # SDK API
         self.packet_start_time = self.getCurrentTime()
         self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms + 2.0
 
-    def clearPort(self) -> None:  # noqa: N802 - SDK API
+    def clearPort(self) -> None:  # SDK API
         self.ser.reset_input_buffer()
 
 

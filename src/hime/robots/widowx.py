@@ -335,7 +335,7 @@ class WidowXArm:
             return self.safe_report or SafeReport(reason="bus not open")
         try:
             self.safe_report = self.bus.run(self._safe, reason)
-        except BaseException as exc:  # noqa: BLE001 - the safe path must not raise
+        except BaseException as exc:  # the safe path must not raise
             log.error("safe state on %s incomplete: %r", self.bus.config.port, exc)
             self.safe_report = SafeReport(reason=f"{reason}; safe() failed: {exc!r}")
         self._torque = False
@@ -367,7 +367,7 @@ class WidowXArm:
             try:
                 reached = self._wait_sleep({i: g for i, g in goals.items() if i not in limp}, attempt, dead)
                 report.reached_sleep = reached and not limp
-            except Exception as exc:  # noqa: BLE001 - whatever happens, torque still goes off below
+            except Exception as exc:  # whatever happens, torque still goes off below
                 log.error("safe state: waiting for the sleep pose failed: %r", exc)
         for m in self.table.motors:
             if attempt(m.id, self.bus.write, m.id, A_TORQUE, 1, 0) is not _FAILED:

@@ -2,8 +2,9 @@
 
 Both talk to OpenAI-compatible servers that fail in the same ways (a vLLM still loading, a proxy
 resetting a long request, a rate limit), so the policy lives in one place: bounded retries with
-exponential backoff and full jitter on connection errors, timeouts, resets, 429 (honouring
-Retry-After) and 5xx; no retry on any other 4xx, because asking again cannot fix a bad request.
+exponential backoff and full jitter on connection errors, timeouts, resets, 408, 429 and 5xx
+(honouring Retry-After, capped at 4 x backoff_max_s); no retry on any other 4xx, because asking
+again cannot fix a bad request.
 Giving up raises the matching `hime.errors` exception naming the URL, never the API key.
 """
 
@@ -117,47 +118,18 @@ async def request_json(
     start = time.monotonic()
     for attempt in range(1, tries + 1):
         t0 = time.monotonic()
-        failure: VLMError
+        sent = await _send_once(http, method, url, payload, headers, limiter, cfg=cfg, what=what, shown=shown)
         retry_after: float | None = None
-        try:
-            if limiter is None:
-                response = await http.request(method, url, json=payload, headers=headers)
-            else:
-                async with limiter:
-                    response = await http.request(method, url, json=payload, headers=headers)
-        except (httpx.UnsupportedProtocol, httpx.InvalidURL) as exc:
-            reason = f"invalid URL ({_reason(exc, key)})"
-            raise EndpointUnreachable(f"{what} to {shown}: {reason}", url=shown, reason=reason) from exc
-        except httpx.TimeoutException as exc:
-            kind = "connect" if isinstance(exc, httpx.ConnectTimeout) else "read"
-            limit = cfg.connect_timeout_s if kind == "connect" else cfg.timeout_s
-            reason = f"{kind} timeout {limit:g} s"
-            failure = VLMTimeout(f"{what} to {shown} timed out ({reason})", url=shown, reason=reason)
-        except httpx.ConnectError as exc:
-            reason = _reason(exc, key)
-            failure = EndpointUnreachable(
-                f"cannot reach {shown} ({what}): {reason}", url=shown, reason=reason
-            )
-        except httpx.TransportError as exc:  # resets, RemoteProtocolError, ReadError, WriteError
-            reason = f"connection failed ({type(exc).__name__}: {_reason(exc, key)})"
-            failure = EndpointUnreachable(f"{what} to {shown}: {reason}", url=shown, reason=reason)
-        else:
-            latency = time.monotonic() - t0
-            status = response.status_code
-            if 200 <= status < 300:
-                data = _decode(response, shown, what)
-                return HTTPOutcome(data, attempt, latency, time.monotonic() - start)
-            body = _excerpt(response.text, key)
-            failure = VLMHTTPError(
-                f"{what} to {shown} failed: HTTP {status} {response.reason_phrase}: {body}",
-                status=status,
-                body=body,
-                url=shown,
-            )
-            if status != 429 and status < 500:
+        if isinstance(sent, httpx.Response):
+            if 200 <= sent.status_code < 300:
+                data = _decode(sent, shown, what)
+                return HTTPOutcome(data, attempt, time.monotonic() - t0, time.monotonic() - start)
+            failure: VLMError = _http_error(sent, shown, what, key)
+            if sent.status_code not in RETRY_STATUSES and sent.status_code < 500:
                 raise failure
-            if status == 429:
-                retry_after = _retry_after(response.headers.get("Retry-After"), cfg.backoff_max_s * 4)
+            retry_after = _retry_after(sent.headers.get("Retry-After"), cfg.backoff_max_s * 4)
+        else:
+            failure = sent
         if attempt == tries:
             if tries > 1:
                 failure.args = (f"{failure.args[0]} (gave up after {tries} attempts)",)
@@ -166,6 +138,63 @@ async def request_json(
         logger.warning("%s; retry %d/%d in %.2f s", failure.args[0], attempt, cfg.max_retries, delay)
         await asyncio.sleep(delay)
     raise AssertionError("unreachable")  # pragma: no cover - the loop always returns or raises
+
+
+RETRY_STATUSES = frozenset({408, 429})
+"""4xx statuses worth retrying (a request timeout, a rate limit); every 5xx is retried too."""
+
+_TIMEOUT_KINDS: tuple[tuple[type[httpx.TimeoutException], str], ...] = (
+    (httpx.ConnectTimeout, "connect"),
+    (httpx.ReadTimeout, "read"),
+    (httpx.WriteTimeout, "write"),
+    (httpx.PoolTimeout, "pool"),
+)
+
+
+async def _send_once(
+    http: httpx.AsyncClient,
+    method: str,
+    url: str,
+    payload: dict[str, Any] | None,
+    headers: dict[str, str],
+    limiter: asyncio.Semaphore | None,
+    *,
+    cfg: EndpointConfig,
+    what: str,
+    shown: str,
+) -> httpx.Response | VLMError:
+    """One attempt: the response, or the retryable failure it ended in (an invalid URL raises)."""
+    key = cfg.api_key()
+    try:
+        if limiter is None:
+            return await http.request(method, url, json=payload, headers=headers)
+        async with limiter:
+            return await http.request(method, url, json=payload, headers=headers)
+    except (httpx.UnsupportedProtocol, httpx.InvalidURL) as exc:
+        reason = f"invalid URL ({_reason(exc, key)})"
+        raise EndpointUnreachable(f"{what} to {shown}: {reason}", url=shown, reason=reason) from exc
+    except httpx.TimeoutException as exc:
+        kind = next((k for cls, k in _TIMEOUT_KINDS if isinstance(exc, cls)), "read")
+        limit = cfg.connect_timeout_s if kind == "connect" else cfg.timeout_s
+        reason = f"{kind} timeout {limit:g} s"
+        return VLMTimeout(f"{what} to {shown} timed out ({reason})", url=shown, reason=reason)
+    except httpx.ConnectError as exc:
+        reason = _reason(exc, key)
+        return EndpointUnreachable(f"cannot reach {shown} ({what}): {reason}", url=shown, reason=reason)
+    except httpx.TransportError as exc:  # resets, RemoteProtocolError, ReadError, WriteError
+        reason = f"connection failed ({type(exc).__name__}: {_reason(exc, key)})"
+        return EndpointUnreachable(f"{what} to {shown}: {reason}", url=shown, reason=reason)
+
+
+def _http_error(response: httpx.Response, shown: str, what: str, key: str | None) -> VLMHTTPError:
+    body = _excerpt(response.text, key)
+    status = response.status_code
+    return VLMHTTPError(
+        f"{what} to {shown} failed: HTTP {status} {response.reason_phrase}: {body}",
+        status=status,
+        body=body,
+        url=shown,
+    )
 
 
 def _backoff(cfg: EndpointConfig, attempt: int) -> float:

@@ -645,6 +645,7 @@ def _load_jsonish(raw: str) -> Any:
 
 
 _ACTION_KEYS = ("action", "subtask")
+_MAX_JSON_TRIES = 12  # braces tried from each end: bounds the work on a long, brace-heavy reply
 _ACTION_RE = re.compile(r"[\"']?(?:action|subtask)[\"']?\s*:\s*[\"'](.*?)[\"']\s*(?:,|\}|$)", _F)
 _FRAMES_RE = re.compile(r"[\"']?(?:keyframe_positions|keyframes)[\"']?\s*:\s*\[([^\]]*)\]", _F)
 
@@ -654,14 +655,15 @@ def _json_object(body: str) -> dict[str, Any] | None:
 
     When nothing loads (an unescaped quote inside the action) the two fields are read by pattern.
     """
-    starts = [m.start() for m in re.finditer(r"\{", body)]
+    starts = [m.start() for m in re.finditer(r"\{", body)][:_MAX_JSON_TRIES]
+    ends = [m.start() for m in re.finditer(r"\}", body)][-_MAX_JSON_TRIES:]
     for start in starts:
-        end = body.rfind("}")
-        while end > start:
+        for end in reversed(ends):
+            if end <= start:
+                break
             loaded = _load_jsonish(body[start : end + 1])
             if isinstance(loaded, dict) and any(str(k).lower() in _ACTION_KEYS for k in loaded):
                 return loaded
-            end = body.rfind("}", start, end)
     if action := _ACTION_RE.search(body):
         frames = _FRAMES_RE.search(body)
         return {"action": action.group(1), "keyframe_positions": frames.group(1) if frames else []}

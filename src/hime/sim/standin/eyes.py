@@ -9,6 +9,7 @@ frames show the subtask done?
 from __future__ import annotations
 
 import hashlib
+import itertools
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
@@ -99,7 +100,7 @@ def still(frames: Sequence[np.ndarray], n: int = 3) -> bool:
     tail = list(frames)[-n:]
     if len(tail) < 2:
         return False
-    diffs = [float(np.mean(np.abs(a.astype(np.int16) - b.astype(np.int16)))) for a, b in zip(tail, tail[1:], strict=False)]
+    diffs = [float(np.mean(np.abs(a.astype(np.int16) - b.astype(np.int16)))) for a, b in itertools.pairwise(tail)]
     return max(diffs) < STILL_MEAN_ABS
 
 

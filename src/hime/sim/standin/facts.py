@@ -85,7 +85,7 @@ def render(fact: Fact) -> tuple[list[str], str]:
 
 def past_version(record: MemoryRecord) -> tuple[list[str], str]:
     """The UPDATE that labels a record as past (the paper: state changed, keep the old as history)."""
-    tags = [t for t in record.tags if t.lower() != PAST_TAG][:4] + [PAST_TAG]
+    tags = [*[t for t in record.tags if t.lower() != PAST_TAG][:4], PAST_TAG]
     text = record.text if record.text.lower().startswith("(past)") else f"(past) {record.text}"
     return tags, text
 

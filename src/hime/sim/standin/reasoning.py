@@ -16,7 +16,15 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from hime.sim import catalog
-from hime.sim.standin.understand import Subtask, colour_of, find_objects, find_places, norm, number, place_kind
+from hime.sim.standin.understand import (
+    Subtask,
+    colour_of,
+    find_objects,
+    find_places,
+    norm,
+    number,
+    place_kind,
+)
 
 Family = Literal["object_search", "counting", "rearrangement", "unknown"]
 
