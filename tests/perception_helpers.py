@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from PIL import Image
 
+from hime.robots import kinematics
 from hime.sim import catalog, scene, skills
 from hime.sim.perception import INGREDIENTS, TOYS
 from hime.sim.scene import ObjectPlacement, SceneLayout
@@ -165,7 +166,8 @@ def counting(seed: int) -> Episode:
     objs = []
     for ing, plate in zip(ings, plates, strict=True):
         px, py, _ = catalog.PLACES[plate].xyz
-        for j, (dx, dy) in enumerate(scene.slots(plate)[:4]):
+        reach = [(dx, dy) for dx, dy in scene.slots(plate) if kinematics.reachable(np.array([px + dx, py + dy, skills.SAFE_Z]))]
+        for j, (dx, dy) in enumerate(reach[:4]):
             objs.append(ObjectPlacement(id=f"{ing}#{j}", kind=ing,
                                         xyz=(px + dx, py + dy, scene.floor_z(plate) + scene.rest_height(ing) + 0.001)))
     n_rows = int(rng.integers(1, 4))

@@ -58,46 +58,6 @@ class CountingPolicy:
             self._busy.release()
 
 
-def save_tiny_act(path: object, *, image_hw: tuple[int, int] = (96, 96), cameras: tuple[str, ...] = ("front", "wrist"),
-                  action_dim: int = ACTION_DIM, seed: int = 0) -> object:
-    """Build a small randomly initialised ACT, save it with its processors, return the live policy.
-
-    Real LeRobot classes; only the weights (random) and the dataset stats (made up) are fake.
-    `pretrained_backbone_weights=None`: the default ImageNet weights would be a download.
-    """
-    from hime.policies import tvshim
-
-    tvshim.install()  # before lerobot imports torchvision
-
-    import torch
-    from lerobot.configs.types import FeatureType, PolicyFeature
-    from lerobot.policies.act.configuration_act import ACTConfig
-    from lerobot.policies.act.modeling_act import ACTPolicy
-    from lerobot.policies.factory import make_pre_post_processors
-
-    torch.manual_seed(seed)
-    inputs = {f"observation.images.{c}": PolicyFeature(FeatureType.VISUAL, (3, *image_hw)) for c in cameras}
-    inputs["observation.state"] = PolicyFeature(FeatureType.STATE, (ACTION_DIM,))
-    cfg = ACTConfig(device="cpu", input_features=inputs,
-                    output_features={"action": PolicyFeature(FeatureType.ACTION, (action_dim,))},
-                    chunk_size=10, n_action_steps=10, dim_model=32, n_heads=2, dim_feedforward=64,
-                    n_encoder_layers=1, n_decoder_layers=1, n_vae_encoder_layers=1, latent_dim=8,
-                    pretrained_backbone_weights=None, push_to_hub=False)
-    stats: dict[str, dict[str, torch.Tensor]] = {
-        key: {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.25),
-              "min": torch.zeros(3, 1, 1), "max": torch.ones(3, 1, 1)}
-        for key in inputs if key.startswith("observation.images.")}
-    for key, dim in (("observation.state", ACTION_DIM), ("action", action_dim)):
-        stats[key] = {"mean": torch.linspace(-0.5, 0.5, dim), "std": torch.full((dim,), 0.3),
-                      "min": torch.full((dim,), -2.0), "max": torch.full((dim,), 2.0)}
-    policy = ACTPolicy(cfg)
-    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
-    policy.save_pretrained(path)
-    pre.save_pretrained(path)
-    post.save_pretrained(path)
-    return policy
-
-
 class LoopbackOpenPIServer:
     """An openpi-style websocket policy server on 127.0.0.1, written from openpi's server.
 

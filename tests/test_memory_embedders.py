@@ -9,12 +9,12 @@ import socket
 
 import numpy as np
 import pytest
-from memory_helpers import snapshot
-from vlm_helpers import RecordedRequest, Scripted, ScriptedOpenAIServer
 
 from hime.config import EndpointConfig
 from hime.errors import EmbeddingError
 from hime.memory import ContextualMemory, HashingEmbedder, MiniLMEmbedder, OpenAIEmbedder, make_embedder
+from memory_helpers import snapshot
+from vlm_helpers import RecordedRequest, Scripted, ScriptedOpenAIServer
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +56,8 @@ def test_fuzzy_tags_with_the_real_model(minilm: MiniLMEmbedder) -> None:
         assert "quantum" not in mem._tag_vecs and "duck toy" not in mem._tag_vecs
         # an exact tag suppresses fuzzy matching: MiniLM puts "left box" 0.91 from "right box"
         mem.create(["right box"], "holds a blue ball")
-        assert [h.match for h in mem.search("left box") if "box" in h.record.tags[0]][0] == "exact_tag"
+        first = mem.search("left box")[0]
+        assert first.match == "exact_tag" and first.record.tags == ["left box"]
         assert all(h.match != "fuzzy_tag" for h in mem.search("left box"))
 
 

@@ -22,10 +22,10 @@ pytestmark = [
 
 @pytest.fixture(scope="module")
 def act_dir(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
-    from policy_helpers import save_tiny_act
+    from hime.policies.lerobot import save_random_act
 
     path = tmp_path_factory.mktemp("act")
-    live = save_tiny_act(path)
+    live = save_random_act(path)
     return path, live
 
 
@@ -102,9 +102,8 @@ def test_mapping_errors_are_clear(act_dir: tuple[Path, object], tmp_path: Path) 
 
 
 def test_wrong_action_dimension_is_refused(tmp_path: Path) -> None:
-    from hime.policies.lerobot import LeRobotPolicy
-    from policy_helpers import save_tiny_act
+    from hime.policies.lerobot import LeRobotPolicy, save_random_act
 
-    save_tiny_act(tmp_path, cameras=("front",), action_dim=6, image_hw=(32, 32))
+    save_random_act(tmp_path, cameras=("front",), action_dim=6, image_hw=(32, 32))
     with pytest.raises(PolicyError, match=r"action has shape \(6,\)"):
         LeRobotPolicy.from_pretrained(tmp_path)

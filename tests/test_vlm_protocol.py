@@ -71,6 +71,9 @@ SENTRY_CASES = [
     ("<status>done</status> ... to be sure: <status>DONE</status>", True),
     ("<status>completed</status>", True),
     ("<status>done", True),  # an unclosed status at the end is still a clear word
+    ("<status>DONE - the block is in the box</status>", True),
+    ("<status>not done, the arm is still moving</status>", False),
+    ("<status>not_done_yet</status>", False),
 ]
 
 
@@ -90,6 +93,8 @@ def test_sentry_loose(reply: str, done: bool) -> None:
         ("<status>maybe</status>", "neither"),
         ("<status></status>", "neither"),
         ("<status>done / not_done</status>", "both"),
+        ("<status>done or not_done</status>", "both"),
+        ("<status>doneish</status>", "neither"),
         ("<status><!-- EXACTLY one of: done not_done --></status>", "neither"),
         ("<status>done</status> wait, no: <status>not_done</status>", "conflicting"),
         ("<status>not", "neither"),
@@ -258,6 +263,30 @@ PLANNER_CASES: list[
             op("CREATE", tags=["e"], text="5"),
             op("CREATE", tags=["f"], text="6"),
         ],
+        [("current", "reset", None)],
+    ),
+    (
+        "image-number-named-beats-other-numbers",
+        "<memory_operations>"
+        "<operation><type>CREATE</type><tags>a</tags><text>1</text>"
+        "<image_path>IMG#2 (wrist view at step 140)</image_path></operation>"
+        "<operation><type>CREATE</type><tags>b</tags><text>2</text><image_path>IMG#3, IMG#5</image_path></operation>"
+        "<operation><type>CREATE</type><tags>c</tags><text>3</text>"
+        "<image_path>runs/2026/frames/frame_0007.jpg</image_path></operation>"
+        "</memory_operations><plan_list>[current] reset</plan_list>",
+        [
+            op("CREATE", tags=["a"], text="1", image_index=2),
+            op("CREATE", tags=["b"], text="2", image_index=5),
+            op("CREATE", tags=["c"], text="3", image_index=7),
+        ],
+        [("current", "reset", None)],
+    ),
+    (
+        "paper-data-value-field",
+        "<memory_operations><operation><type>CREATE</type><tags>recipe</tags>"
+        "<data><type>text</type><value>one serving: 2 tomatoes</value></data></operation></memory_operations>"
+        "<plan_list>[current] reset</plan_list>",
+        [op("CREATE", tags=["recipe"], text="one serving: 2 tomatoes")],
         [("current", "reset", None)],
     ),
     (

@@ -72,6 +72,21 @@ class NoHooks:
         return None
 
 
+def _complete_hooks(hooks: Any) -> EpisodeHooks:
+    """Fill in the hooks an environment does not provide with NoHooks' answers."""
+    missing = [n for n in ("on_step", "progress", "oracle_next", "facts_needed", "subtask_done")
+               if not callable(getattr(hooks, n, None))]
+    if not missing:
+        return hooks  # type: ignore[no-any-return]
+    null = NoHooks()
+
+    class _Filled:
+        def __getattr__(self, name: str) -> Any:
+            return getattr(null, name) if name in missing else getattr(hooks, name)
+
+    return _Filled()  # type: ignore[return-value]
+
+
 class _EpisodeOver(Exception):
     def __init__(self, reason: Terminated) -> None:
         super().__init__(reason)
@@ -115,6 +130,7 @@ class Agent:
 
     def __post_init__(self) -> None:
         cfg = self.config
+        self.hooks = _complete_hooks(self.hooks)
         self.trace = Trace(self.run_dir, clock_now=self.clock.now)
         self.procedural = ProceduralMemory(instruction=self.task.instruction)
         if self.start_plan is not None:
@@ -178,8 +194,9 @@ class Agent:
             reason = "fault"
         finally:
             self.terminated = reason
+            progress = await asyncio.to_thread(self._safe_progress)  # read the world before it closes
             await self._shutdown()
-        return self._finish(reason)
+        return self._finish(reason, progress)
 
     # --- loops ------------------------------------------------------------------------------------
     async def _run_loops(self) -> Terminated:
@@ -333,8 +350,16 @@ class Agent:
             except Exception as exc:
                 log.error("robot.disconnect() failed: %s", exc)
 
-    def _finish(self, reason: Terminated) -> EpisodeSummary:
-        done, total = self.hooks.progress()
+    def _safe_progress(self) -> tuple[int, int]:
+        try:
+            return self.hooks.progress()
+        except Exception as exc:  # a broken ground truth must not lose the episode's data
+            log.error("progress() failed: %s", exc)
+            self.trace.fault("progress", self.step, str(exc))
+            return (0, 0)
+
+    def _finish(self, reason: Terminated, progress: tuple[int, int]) -> EpisodeSummary:
+        done, total = progress
         memory_size = len(self.memory) if (self.memory is not None and self.config.uses_contextual_memory) else 0
         st = self.executor.stats
         summary = EpisodeSummary(

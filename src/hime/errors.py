@@ -121,6 +121,10 @@ class PolicyError(HimeError):
     """
 
 
+class RecordError(HimeError):
+    """Raised when an episode cannot be recorded (bad frame, disk, an existing dataset that differs)."""
+
+
 __all__ = [
     "CameraError",
     "EmbeddingError",
@@ -129,6 +133,7 @@ __all__ = [
     "ModelNotServed",
     "PolicyError",
     "ProtocolError",
+    "RecordError",
     "RobotError",
     "ServoFault",
     "ServoTimeout",

@@ -215,7 +215,7 @@ class PlannerReply(BaseModel):
     keyframes: list[int] = Field(default_factory=list)
     """Flat-memory baseline only: 1-based indices of recent frames the model nominates as keyframes."""
     rejected: list[str] = Field(default_factory=list)
-    """Parts of the reply the parser skipped (an operation without a type, a plan line without text), with why."""
+    """What the parser skipped or corrected (an operation without a type, a second [current]), with why."""
 
 
 # --------------------------------------------------------------------------------------------

@@ -101,7 +101,9 @@ def main(argv: Sequence[str] | None = None, command_factory: CommandFactory = hi
         parser.error(str(exc))
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
-    run_args = [a for a in args.run_args if a != "--"] if args.run_args else []
+    run_args = list(args.run_args or [])
+    if run_args[:1] == ["--"]:
+        run_args = run_args[1:]
     if args.max_steps is not None:
         run_args += ["--max-steps", str(args.max_steps)]
     out: Path = args.out

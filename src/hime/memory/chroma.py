@@ -25,6 +25,7 @@ import sys
 import time
 import warnings
 from collections.abc import Sequence
+from collections.abc import Set as AbstractSet
 from pathlib import Path
 from typing import Any
 
@@ -142,7 +143,7 @@ class ChromaBackend:
     # -- reads -------------------------------------------------------------------------------
 
     def search(self, vectors: np.ndarray, n: int, *, candidates: Sequence[int] | None,
-               exclude: set[int], total: int) -> list[list[tuple[int, float]]]:
+               exclude: AbstractSet[int], total: int) -> list[list[tuple[int, float]]]:
         """Top-n (id, cosine similarity) per query vector over live rows; `candidates` restricts
         the search to those ids (live ones, so no tombstone can come back)."""
         if total == 0 or n <= 0:
@@ -211,9 +212,11 @@ def start_server(path: str | Path, *, host: str = "127.0.0.1", port: int | None 
 
     port = port or free_port()
     Path(path).mkdir(parents=True, exist_ok=True)
+    _stop_stale_server(Path(path))
     out = open(log, "ab") if log else subprocess.DEVNULL  # noqa: SIM115 - handed to the child
     proc = subprocess.Popen([chroma_cli(), "run", "--path", str(path), "--host", host, "--port", str(port)],
                             stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    (Path(path) / PIDFILE).write_text(json.dumps({"pid": proc.pid, "port": port}))
     deadline = time.monotonic() + timeout_s
     url = f"http://{host}:{port}/api/v2/heartbeat"
     while time.monotonic() < deadline:
@@ -227,6 +230,36 @@ def start_server(path: str | Path, *, host: str = "127.0.0.1", port: int | None 
         time.sleep(0.1)
     stop_server(proc)
     raise TimeoutError(f"chroma run on {host}:{port} gave no heartbeat within {timeout_s:g} s")
+
+
+PIDFILE = "chroma-server.json"
+
+
+def _stop_stale_server(path: Path) -> None:
+    """Stop a `chroma run` left on this path by an owner that was killed (SIGKILL skips close()).
+
+    Two processes on one chroma path corrupt it (research notes), so a resumed run must not
+    start a second server beside the orphan. Only a process whose command line is a chroma run
+    on this very path is signalled.
+    """
+    import os
+    import signal
+
+    info = path / PIDFILE
+    try:
+        pid = int(json.loads(info.read_text())["pid"])
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except (OSError, ValueError, KeyError, TypeError):
+        return
+    if b"run" not in cmdline or str(path).encode() not in cmdline:
+        return
+    logger.warning("stopping an orphaned chroma server (pid %d) on %s", pid, path)
+    os.kill(pid, signal.SIGTERM)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and Path(f"/proc/{pid}").exists():
+        time.sleep(0.05)
+    if Path(f"/proc/{pid}").exists():
+        os.kill(pid, signal.SIGKILL)
 
 
 def stop_server(proc: subprocess.Popen) -> None:

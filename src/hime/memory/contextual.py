@@ -34,6 +34,7 @@ import tempfile
 import threading
 import uuid
 from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -72,7 +73,7 @@ class VectorBackend(Protocol):
     def write(self, rows: Sequence[tuple[MemoryRecord, bool, np.ndarray | None]]) -> None: ...
     def bulk_load(self, records: Sequence[MemoryRecord], vectors: np.ndarray, batch: int = 5000) -> None: ...
     def search(self, vectors: np.ndarray, n: int, *, candidates: Sequence[int] | None,
-               exclude: set[int], total: int) -> list[list[tuple[int, float]]]: ...
+               exclude: AbstractSet[int], total: int) -> list[list[tuple[int, float]]]: ...
     def close(self) -> None: ...
 
 
@@ -175,6 +176,7 @@ class ContextualMemory:
         self._tag_index: dict[str, set[int]] = {}
         self._tag_vecs: dict[str, np.ndarray] = {}
         self._tag_matrix: tuple[list[str], np.ndarray] | None = None
+        self._past: set[int] = set()  # live records marked past (MemoryRecord.is_past), for ranking
         self._next_id = 1
         self._closed = False
         meta = {"embedder": getattr(embedder, "name", type(embedder).__name__), "dim": int(embedder.dim)}
@@ -183,6 +185,7 @@ class ContextualMemory:
         self._next_id = max([*self._live, *self._dead], default=0) + 1
         for record in self._live.values():
             self._index_tags(record)
+        self._past = {r.id for r in self._live.values() if r.is_past}
 
     # -- construction ------------------------------------------------------------------------
 
@@ -300,7 +303,7 @@ class ContextualMemory:
             vecs = self.embedder.embed([tag_key(t) or t for t in terms])
             text_hits = self.backend.search(
                 vecs, k, candidates=None if candidates is None else sorted(candidates),
-                exclude=set(self._dead), total=len(self._live))
+                exclude=self._dead.keys(), total=len(self._live))
             best: dict[int, Hit] = {}
             for term, vec, texts in zip(terms, vecs, text_hits, strict=True):
                 for hit in self._term_hits(term, vec, texts, candidates, k):
@@ -311,25 +314,32 @@ class ContextualMemory:
 
     def _term_hits(self, term: str, vec: np.ndarray, texts: list[tuple[int, float]],
                    candidates: set[int] | None, k: int) -> list[Hit]:
-        def allowed(rid: int) -> bool:
-            return rid in self._live and (candidates is None or rid in candidates)
-
         hits: dict[int, Hit] = {}
-        exact = self._tag_index.get(tag_key(term), set())
-        for rid in exact:
-            if allowed(rid):
+        exact = self._tag_index.get(tag_key(term))
+        if exact:
+            for rid in self._top_tagged(exact, k, candidates):
                 hits[rid] = Hit(self._live[rid], "exact_tag", 1.0, term)
-        if not exact and self._tag_matrix is not None and self._tag_matrix[0]:
+        elif self._tag_matrix is not None and self._tag_matrix[0]:
             keys, mat = self._tag_matrix
             sims = mat @ vec
-            for j in np.flatnonzero(sims >= self.tag_threshold):
-                for rid in self._tag_index.get(keys[j], ()):
-                    if allowed(rid) and (rid not in hits or hits[rid].score < sims[j]):
+            for j in sorted(np.flatnonzero(sims >= self.tag_threshold), key=lambda j: -sims[j]):
+                for rid in self._top_tagged(self._tag_index[keys[j]], k, candidates):
+                    if rid not in hits:  # best-scoring tag first, so the first score is the best
                         hits[rid] = Hit(self._live[rid], "fuzzy_tag", float(sims[j]), term)
         for rid, sim in texts:
-            if sim >= self.text_threshold and allowed(rid) and rid not in hits:
+            if sim >= self.text_threshold and rid in self._live and rid not in hits and \
+                    (candidates is None or rid in candidates):
                 hits[rid] = Hit(self._live[rid], "text", sim, term)
         return heapq.nsmallest(k, hits.values(), key=_rank)
+
+    def _top_tagged(self, ids: set[int], k: int, candidates: set[int] | None) -> list[int]:
+        """The k records of one tag that rank first (current before past, newest first), in
+        set operations rather than a Hit per record: a common tag may carry thousands."""
+        pool = ids if candidates is None else ids & candidates
+        top = heapq.nlargest(k, pool - self._past)
+        if len(top) < k:
+            top += heapq.nlargest(k - len(top), pool & self._past)
+        return top
 
     def _ensure_tag_vectors(self) -> None:
         """Embed stored tags that have no vector yet (after a reopen); never a query term."""
@@ -530,9 +540,10 @@ class ContextualMemory:
                  tag_vecs: dict[str, np.ndarray]) -> None:
         """Make a written batch visible; then drop keyframes no live record uses any more."""
         released: list[str] = []
-        live, dead = dict(self._live), dict(self._dead)
+        live, dead, past = dict(self._live), dict(self._dead), set(self._past)
         for rid, (rec, deleted) in changed.items():
             old = live.pop(rid, None)
+            past.discard(rid)
             if old is not None:
                 self._unindex_tags(old)
                 released += [old.image] if old.image else []
@@ -542,9 +553,11 @@ class ContextualMemory:
             else:
                 live[rid] = rec
                 self._index_tags(rec)
+                if rec.is_past:
+                    past.add(rid)
         # Swapped in whole, so lock-free readers (validate on the event loop, len, get) never
         # see a half-installed batch.
-        self._live, self._dead = live, dead
+        self._live, self._dead, self._past = live, dead, past
         self._next_id = next_id
         self._tag_vecs.update(tag_vecs)
         self._tag_matrix = None
@@ -592,6 +605,7 @@ class ContextualMemory:
             for r in recs:
                 live[r.id] = r
                 self._index_tags(r)
+            self._past |= {r.id for r in recs if r.is_past}
             self._live = live
             self._next_id = start + len(recs)
             self._tag_matrix = None

@@ -12,6 +12,7 @@ import base64
 import json
 import os
 from collections.abc import Sequence
+from collections.abc import Set as AbstractSet
 from pathlib import Path
 from typing import Any
 
@@ -125,7 +126,7 @@ class NumpyBackend:
     # -- reads -------------------------------------------------------------------------------
 
     def search(self, vectors: np.ndarray, n: int, *, candidates: Sequence[int] | None,
-               exclude: set[int], total: int) -> list[list[tuple[int, float]]]:
+               exclude: AbstractSet[int], total: int) -> list[list[tuple[int, float]]]:
         vecs = np.asarray(vectors, dtype=np.float32)
         if candidates is not None:
             rows = np.fromiter((self._index[i] for i in candidates), dtype=np.int64, count=len(candidates))

@@ -39,7 +39,9 @@ try:
     tvshim.install()  # before lerobot imports torchvision (idempotent; the import already ran it)
 
     from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.configs.types import FeatureType
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 except ImportError as e:  # pragma: no cover - exercised only without the extra
     raise ImportError(f"hime.policies.lerobot needs the lerobot extra (make lerobot; docs/policies.md): {e}") from e
@@ -160,3 +162,33 @@ def image_tensor(image: np.ndarray, shape: tuple[int, ...]) -> Any:
         t = torch.nn.functional.interpolate(t[None], size=tuple(shape[1:]), mode="bilinear",
                                             antialias=True, align_corners=False)[0]
     return t
+
+
+def save_random_act(path: str | Path, *, cameras: tuple[str, ...] = ("front", "wrist"), image_hw: tuple[int, int] = (96, 96),
+                    action_dim: int = ACTION_DIM, dim_model: int = 32, seed: int = 0) -> Any:
+    """Save a small randomly initialised ACT with HiMe's features and made-up stats; return it.
+
+    For smoke tests and benchmarks of the whole path (save → `from_pretrained` → infer) without a
+    trained checkpoint or a download: `pretrained_backbone_weights=None` (the ImageNet default
+    would fetch from download.pytorch.org). Its actions mean nothing.
+    """
+    torch.manual_seed(seed)
+    inputs = {f"observation.images.{c}": PolicyFeature(FeatureType.VISUAL, (3, *image_hw)) for c in cameras}
+    inputs[DEFAULT_STATE_KEY] = PolicyFeature(FeatureType.STATE, (ACTION_DIM,))
+    cfg = ACTConfig(device="cpu", input_features=inputs,
+                    output_features={"action": PolicyFeature(FeatureType.ACTION, (action_dim,))},
+                    chunk_size=10, n_action_steps=10, dim_model=dim_model, n_heads=2, dim_feedforward=2 * dim_model,
+                    n_encoder_layers=1, n_decoder_layers=1, n_vae_encoder_layers=1, latent_dim=8,
+                    pretrained_backbone_weights=None, push_to_hub=False)
+    stats: dict[str, dict[str, Any]] = {
+        key: {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.25),
+              "min": torch.zeros(3, 1, 1), "max": torch.ones(3, 1, 1)}
+        for key in inputs if key != DEFAULT_STATE_KEY}
+    for key, dim in ((DEFAULT_STATE_KEY, ACTION_DIM), ("action", action_dim)):
+        stats[key] = {"mean": torch.linspace(-0.5, 0.5, dim), "std": torch.full((dim,), 0.3),
+                      "min": torch.full((dim,), -2.0), "max": torch.full((dim,), 2.0)}
+    policy = ACTPolicy(cfg)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
+    for part in (policy, pre, post):
+        part.save_pretrained(path)
+    return policy

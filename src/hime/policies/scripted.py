@@ -17,7 +17,7 @@ import numpy as np
 
 from hime.schema import ACTION_DIM, Observation
 from hime.sim import skills
-from hime.sim.skills import Skill, SkillView, Trajectory
+from hime.sim.skills import PickPlace, Skill, SkillView, Trajectory
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +62,7 @@ class ScriptedSkillPolicy:
         state = np.asarray(obs.state, dtype=float).reshape(-1)
         if state.shape != (ACTION_DIM,):
             raise ValueError(f"observation state must have {ACTION_DIM} values, got {state.shape}")
-        if self._task is None or self._key(task) != self._task:
+        if self._task is None or self._key(task) != self._task or self._should_redo():
             self._start(task, obs)
         elif self._last_step is not None:
             self._cursor += min(max(obs.step - self._last_step, 0), self._last_len)
@@ -77,6 +77,14 @@ class ScriptedSkillPolicy:
         if self._cursor >= len(acts) - 1:
             self.status = "finished"
         return acts[idx].copy()
+
+    def _should_redo(self) -> bool:
+        """Asked again for a pick it finished while the object still lies at the source: try again."""
+        traj, skill = self._traj, self._skill
+        if self.status != "finished" or traj is None or traj.grasped is None or not isinstance(skill, PickPlace):
+            return False
+        src = skills.resolve_place(skill.src, self.view)
+        return src is not None and traj.grasped in self.view.contents(src)
 
     def _maybe_retry(self, obs: Observation) -> None:
         traj = self._traj

@@ -87,14 +87,19 @@ WHITE = "white"
 TABLE = "table"
 BOWL = "bowl"
 BOX = "box wall"
-_DARK_SUM = 3 * 40
-"""R+G+B below this is "dark": the black box lining or deep shadow, whose chromaticity is noise."""
+ARM = "arm"
+_DARK_SUM = 75
+"""R+G+B below this is "dark": the black box lining (renders ~10 per channel) or deep shadow,
+whose chromaticity is noise. The arm's darkest grey renders ~37 per channel, above it."""
 
 _BACKGROUND: tuple[Colour, ...] = (
-    Colour(WHITE, catalog.CARD_RGB, 0.035, 0.62, 1.2),
-    Colour(TABLE, catalog.TABLE_RGB, 0.05, 0.4, 1.35),
-    Colour(BOWL, catalog.PLACES["bowl"].rgb, 0.045, 0.45, 1.6),
-    Colour(BOX, catalog.PLACES["left box"].rgb, 0.045, 0.35, 1.6),
+    # card, plates and the backdrop: neutral and bright (the front view sees flat surfaces at ~0.73x)
+    Colour(WHITE, catalog.CARD_RGB, 0.03, 0.55, 1.1),
+    Colour(TABLE, catalog.TABLE_RGB, 0.035, 0.5, 1.25),
+    Colour(BOWL, catalog.PLACES["bowl"].rgb, 0.03, 0.35, 1.3),
+    Colour(BOX, catalog.PLACES["left box"].rgb, 0.045, 0.3, 1.4),
+    # the arm's two greys (38,38,42)/(70,70,76) and the floor beyond the table
+    Colour(ARM, (54, 54, 59), 0.02, 0.35, 1.7),
 )
 
 
@@ -127,7 +132,7 @@ def palette_for(vocabulary: Sequence[str] | None) -> Palette:
     background = [
         b
         for b in _BACKGROUND
-        if not any(float(np.linalg.norm(b.chroma - o.chroma)) < 0.04 and b.name == BOX for o in objects)
+        if not (b.name == BOX and any(float(np.linalg.norm(b.chroma - o.chroma)) < 0.04 for o in objects))
     ]
     return Palette(tuple(objects + background))
 

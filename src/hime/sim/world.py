@@ -244,6 +244,9 @@ class SimWorld:
         self._call(go)
 
     def disconnect(self) -> None:
+        if getattr(self._pool, "_shutdown", False):  # idempotent: the runtime and the harness both close
+            return
+
         def close() -> None:
             if self._renderer is not None:
                 self._renderer.close()

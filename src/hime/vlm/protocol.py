@@ -45,9 +45,9 @@ _F = re.IGNORECASE | re.DOTALL
 # --------------------------------------------------------------------------------------------
 # clean-up shared by every format
 
-_THINK_BLOCK = re.compile(r"<\s*(think|thinking|reasoning)\b[^<>]*>.*?<\s*/\s*\1\s*>", _F)
-_THINK_OPEN = re.compile(r"<\s*(?:think|thinking|reasoning)\b[^<>]*>", _F)
-_THINK_CLOSE = re.compile(r"<\s*/\s*(?:think|thinking|reasoning)\s*>", _F)
+_THINK_BLOCK = re.compile(r"<\s*(think|thinking)\b[^<>]*>.*?<\s*/\s*\1\s*>", _F)
+_THINK_OPEN = re.compile(r"<\s*(?:think|thinking)\b[^<>]*>", _F)
+_THINK_CLOSE = re.compile(r"<\s*/\s*(?:think|thinking)\s*>", _F)
 _COMMENT = re.compile(r"<!--.*?-->", _F)
 _FENCE = re.compile(r"```[\w+-]*")
 _CUT_MID_TAG = re.compile(r"<\s*/?\s*[A-Za-z_][\w-]*(?:\s[^<>]*)?$")
@@ -187,6 +187,7 @@ _FIELDS: dict[str, str] = {
     "text": r"text",
     "image": r"image(?:[_\- ]?(?:path|index|id))?",
     "reason": r"reason",
+    "value": r"value|content",  # the paper's record "data (type, value)" written out as elements
 }
 _ANY_FIELD = "|".join(_FIELDS.values())
 _FIELD_RE = {
@@ -218,6 +219,9 @@ _NOT_DONE_WORDS = {
 }  # fmt: skip
 
 
+_LEADING_VERDICT = re.compile(r"(not_done|done)(?:[_.,;:!]+|$)")
+
+
 def _verdict_word(value: str) -> bool | None:
     """True/False for a clear verdict, None for anything else (garbage or both)."""
     word = re.sub(r"[\s\-]+", "_", _decode(value).strip().strip("'\"`*.!:;").strip().lower())
@@ -225,6 +229,9 @@ def _verdict_word(value: str) -> bool | None:
         return True
     if word in _NOT_DONE_WORDS:
         return False
+    # a verdict followed by a justification: "done - the block is in the box"
+    if (m := _LEADING_VERDICT.match(word)) and not _mentions_both(word):
+        return m.group(1) == "done"
     return None
 
 
@@ -232,7 +239,7 @@ def _mentions_both(value: str) -> bool:
     """The template's "done / not_done" echoed back rather than a choice."""
     low = value.lower()
     rest = re.sub(r"not[\s_\-]*done", " ", low)
-    return rest != low and re.search(r"\bdone\b", rest) is not None
+    return rest != low and re.search(r"(?<![a-z])done(?![a-z])", rest) is not None
 
 
 def parse_sentry_reply(text: str) -> SentryVerdict:
@@ -374,6 +381,7 @@ _OP_WORDS: dict[str, OpType] = {
     "DELETE": "DELETE", "REMOVE": "DELETE", "DROP": "DELETE",
 }  # fmt: skip
 _INT = re.compile(r"\d+")
+_IMAGE_REF = re.compile(r"(?:img|images?|frames?|#)\s*[#_\-:]?\s*0*(\d+)", re.IGNORECASE)
 
 
 def normalize_tags(raw: str | Iterable[str] | None) -> list[str]:
@@ -423,11 +431,13 @@ def _parse_int(value: str | None) -> int | None:
 def _parse_image(value: str | None, where: str, rejected: list[str]) -> int | None:
     """ "2", "IMG#2", "image 2", "frame_2.jpg" → 2; "none" → None.
 
-    One image per record, as the prototype kept: with several indices the last one wins.
+    A number named as an image ("IMG#2 (wrist view at step 140)") beats other numbers. One image per
+    record, as the prototype kept: with several indices the last one wins.
     """
     if _is_nullish(value):
         return None
-    found = [int(x) for x in _INT.findall(value or "")]
+    named = [int(x) for x in _IMAGE_REF.findall(value or "")]
+    found = named or [int(x) for x in _INT.findall(value or "")]
     if not found or found[-1] < 1:
         rejected.append(f"{where}: image_path {_squash(value or '')!r} is not a 1-based image index; ignored")
         return None
@@ -435,9 +445,13 @@ def _parse_image(value: str | None, where: str, rejected: list[str]) -> int | No
 
 
 def _parse_operation(body: str, n: int, rejected: list[str]) -> MemoryOperation | None:
-    type_raw = _field(body, "type")
-    words = re.findall(r"[A-Za-z]+", _decode(type_raw or ""))
-    op_type = next((_OP_WORDS[w.upper()] for w in words if w.upper() in _OP_WORDS), None)
+    type_raw: str | None = None
+    op_type: OpType | None = None
+    for m in _FIELD_RE["type"].finditer(body):  # the first <type> naming an operation (not a data type)
+        type_raw = m.group(1) if type_raw is None else type_raw
+        words = re.findall(r"[A-Za-z]+", _decode(m.group(1)))
+        if op_type := next((_OP_WORDS[w.upper()] for w in words if w.upper() in _OP_WORDS), None):
+            break
     where = f"operation {n}" + (f" ({op_type})" if op_type else "")
     if op_type is None:
         shown = _squash(type_raw) if type_raw is not None else "missing"
@@ -447,6 +461,8 @@ def _parse_operation(body: str, n: int, rejected: list[str]) -> MemoryOperation 
     query = None if _is_nullish(query) else _squash(query or "")
     tags = normalize_tags(None if _is_nullish(_field(body, "tags")) else _field(body, "tags"))
     text = _field(body, "text")
+    if text is None:
+        text = _field(body, "value")
     text = None if _is_nullish(text) else _squash(text or "")
     reason = _field(body, "reason")
     reason = None if _is_nullish(reason) else _squash(reason or "")

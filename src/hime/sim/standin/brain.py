@@ -239,7 +239,7 @@ class Brain:
         todo = [s for s in steps if not s.done]
         if current is not None and not thought.current_done:
             keep = next((s for s in todo if R.same_step(s.sub, current)), None)
-            if keep is not None:
+            if keep is not None and keep.note is None:  # keep going, unless it rested on a guess
                 todo.remove(keep)
                 todo.insert(0, R.Step(current, False, keep.note))
         return todo

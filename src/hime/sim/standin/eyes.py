@@ -148,4 +148,17 @@ def judge(sub: Subtask | None, views: Sequence[View], frames: Sequence[np.ndarra
     held_at = [i for i, v in enumerate(views) if v.held == sub.obj]
     if held_at and any(placed(v, sub.obj, sub.dst) for v in views[held_at[-1] + 1:]):
         return True
-    return placed(last, sub.obj, sub.dst) and still(frames)
+    return placed(last, sub.obj, sub.dst) and still(frames) and not _left_behind(last, sub)
+
+
+def _left_behind(view: View, sub: Subtask) -> bool:
+    """A one-of-a-kind object from the table or a spot is still seen outside the destination.
+
+    (A same-kind twin may already sit in the destination box, so seeing the kind there proves
+    nothing while the front view still shows the object lying out.) Plates hold several copies
+    of an ingredient, so the test does not apply to them.
+    """
+    if sub.src is None or place_kind(sub.src) != "spot" or sub.obj is None:
+        return False
+    where = view.front.get(sub.obj)
+    return where is not None and where != sub.dst and place_kind(where) != "box"

@@ -111,7 +111,8 @@ class Step:
 
 _FAV_PATTERNS: tuple[tuple[str, re.Pattern[str]], ...] = (
     ("where_put", re.compile(r"(?:inside|in) the box (?:where|into which|in which) you (?:put|place|placed|drop) the (.+?)(?:[.,;]|$)")),
-    ("same_box_as", re.compile(r"(?:shares|is in|sits in) the (?:same )?box (?:as|with) the (.+?)(?:[.,;]|$)")),
+    ("same_box_as", re.compile(r"(?:sharing|shares|share) (?:a|the) box with the (.+?)(?:[.,;]|$)")),
+    ("same_box_as", re.compile(r"(?:in|into|inside) the same box as the (.+?)(?:[.,;]|$)")),
     ("in_box", re.compile(r"(?:favou?rite|likes?)\b.*?(?:inside|in) the (left box|middle box|right box)")),
     ("same_colour", re.compile(r"same colou?r as the (.+?)(?:[.,;]|$)")),
     ("named", re.compile(r"favou?rite (?:object|toy|thing) is the (.+?)(?:[.,;]|$)")),
@@ -142,7 +143,9 @@ def human_additions(messages: list[str]) -> list[tuple[str, str]]:
 
 
 def table_objects(b: Beliefs) -> list[str]:
-    on_table = [o for o, p in b.seen.items() if o in TOYS and place_kind(p) == "spot"]
+    """Toys the front view shows outside the (opaque) boxes, plus those this plan took off the table."""
+    to_plate = {h.obj for h in b.history if h.verb == "pick" and h.dst == "plate"}
+    on_table = [o for o, p in b.seen.items() if o in TOYS and place_kind(p) != "box" and o not in to_plate]
     moved = [h.obj for h in b.history if h.verb == "pick" and h.src == "table" and h.obj]
     if b.held and b.held in TOYS and b.held not in moved and not any(b.held in c for c in b.boxes.values()):
         moved.append(b.held)
@@ -163,7 +166,7 @@ def sort_target(b: Beliefs, obj: str) -> tuple[str, bool]:
             return h.dst, True
     colour = colour_of(obj)
     for box in BOXES:
-        if any(colour_of(o) == colour and o != obj for o in b.boxes.get(box, [])[:1]):
+        if any(colour_of(o) == colour for o in b.boxes.get(box, [])):
             return box, True
     unknown = [x for x in BOXES if x not in b.boxes] or list(BOXES)
     return stable_choice(unknown, b.key(), "sort", obj), False
@@ -180,10 +183,11 @@ def favourite(b: Beliefs, targets: dict[str, str]) -> tuple[str | None, str | No
             objs = find_objects(m.group(1))
             if not objs:
                 continue
-            box = targets.get(objs[0]) or box_of(b, objs[0])
+            anchor = objs[0]
+            box = targets.get(anchor) if kind == "where_put" else box_of(b, anchor)
             if box is None:
                 return None, None
-            return _resident(b, box, exclude=set(targets)), box
+            return _resident(b, box, exclude={*targets, anchor}), box
         if kind == "in_box":
             return _resident(b, m.group(1), exclude=set(targets)), m.group(1)
         objs = find_objects(m.group(1))
@@ -212,20 +216,28 @@ def plan_object_search(b: Beliefs) -> list[Step]:
     for box in BOXES:
         known = box in b.boxes
         steps.append(Step(Subtask("inspect", place=box), known or b.inspections(box) >= MAX_INSPECTIONS))
+    unsure = "not known yet" if not all(s.done for s in steps) else "guess"
     targets: dict[str, str] = {}
     for obj in table_objects(b):
         box, known = sort_target(b, obj)
         targets[obj] = box
         done = b.picks(obj, src="table") > 0 or (b.memoryless and b.seen.get(obj) is None and b.held != obj)
-        steps.append(Step(Subtask("pick", obj=obj, src="table", dst=box), done, None if known else "guess"))
+        steps.append(Step(Subtask("pick", obj=obj, src="table", dst=box), done, None if known else unsure))
     fav, box = favourite(b, targets)
+    note = None
+    if fav is None and box is not None and not b.memoryless:
+        # the box the preference points at holds nothing else yet: wait for the scene to change
+        waited = any(h.verb == "reset" for h in b.history)
+        steps.append(Step(Subtask("reset"), waited, "wait: the favourite is not known yet"))
+        return steps
     if fav is None or box is None:
         candidates = [o for c in b.boxes.values() for o in c if o not in targets] or \
             [o for o in TOYS if o not in targets and o not in b.seen]
         fav = stable_choice(sorted(candidates), b.key(), "fav")
         box = box_of(b, fav) or stable_choice(list(BOXES), b.key(), "favbox")
+        note = unsure
     done = b.picks(fav, dst="plate") > 0 or b.seen.get(fav) == "plate"
-    steps.append(Step(Subtask("pick", obj=fav, src=box, dst="plate"), done))
+    steps.append(Step(Subtask("pick", obj=fav, src=box, dst="plate"), done, note))
     return steps
 
 
