@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
+
 from hime.clock import SimClock, WallClock
 from hime.config import AgentConfig
 from hime.errors import HimeError, RobotError
@@ -29,7 +31,7 @@ from hime.memory.working import WorkingMemory
 from hime.planner import Planner
 from hime.policies.chunking import ChunkScheduler
 from hime.protocols import MemoryStore, Policy, Robot, VLMClient
-from hime.schema import EpisodeSummary, MemoryRecord, PlanList, Terminated
+from hime.schema import EpisodeSummary, MemoryRecord, Observation, PlanList, Terminated
 from hime.sentry import Sentry
 from hime.trace import Trace
 from hime.vlm.prompts import TaskPrompt
@@ -127,6 +129,9 @@ class Agent:
     """Called after each tick and Planner turn (the live terminal view uses it); must be cheap."""
     start_step: int = 0
     start_plan: PlanList | None = None
+    tick_listeners: list[Callable[[Observation, np.ndarray, str], None]] = field(default_factory=list)
+    """Called after each tick that acted, with (observation, action, subtask): e.g. a recorder.
+    Called on the loop, so a listener must not block (hime.record.BackgroundRecorder queues)."""
 
     def __post_init__(self) -> None:
         cfg = self.config
@@ -239,6 +244,10 @@ class Agent:
 
     def _after_tick(self, task: str | None) -> None:
         cfg, step = self.config, self.step
+        obs, action = self.executor.last_obs, self.executor.last_action
+        if task is not None and action is not None and obs is not None:
+            for listener in self.tick_listeners:
+                listener(obs, action, task)
         for text in self.hooks.on_step(step):
             self.tell(text)
         since = step - self._last_planner_step

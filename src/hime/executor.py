@@ -12,6 +12,8 @@ import asyncio
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from hime.clock import WallClock
 from hime.memory.working import WorkingMemory, composite
 from hime.policies.chunking import ChunkScheduler
@@ -32,6 +34,7 @@ class Executor:
     stats: LatencyStats = field(default_factory=LatencyStats)
     _deadline: float | None = None
     last_obs: Observation | None = None
+    last_action: np.ndarray | None = None
 
     def rearm(self) -> None:
         """Restart the deadline grid from now (after holding still while a plan was pending)."""
@@ -63,8 +66,10 @@ class Executor:
         self.last_obs = obs
         image = composite(obs)  # a 224x448 hstack: ~50 us, cheaper than a thread hop
         self.working.add(Frame(image=image, step=self.step, t=obs.t, subtask_index=subtask_index))
+        self.last_action = None
         if task is not None:
             action = await self.scheduler.next_action(obs, task)
             await asyncio.to_thread(self.robot.act, action)
+            self.last_action = action
         self.step += 1
         return obs

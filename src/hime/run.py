@@ -209,12 +209,13 @@ async def run_episode(args: argparse.Namespace) -> EpisodeSummary:
                 for text in resume.get("user_messages", []):
                     agent.procedural.tell(text)
                 agent.procedural.unread = 0
-            recorder = _recorder(args, agent)
+            recorder = await _recorder(args, agent)
             with _live(agent, args) as update, _stdin_to(agent):
                 agent.on_update = update
                 summary = await agent.run()
             if recorder is not None:
-                await asyncio.to_thread(recorder.finalize)
+                await recorder.save_episode()
+                await recorder.aclose()
         finally:
             for client in (planner, sentry):
                 if client is not None:
@@ -232,12 +233,15 @@ def open_memory(cfg: AgentConfig, run_dir: Path, args: argparse.Namespace) -> An
                                  policy=policy, budget=cfg.memory_budget, images_dir=run_dir / "frames")
 
 
-def _recorder(args: argparse.Namespace, agent: Agent) -> Any:
+async def _recorder(args: argparse.Namespace, agent: Agent) -> Any:
+    """`--record DIR`: every acted tick goes to a LeRobotDataset, written off the event loop."""
     if args.record is None:
         return None
-    from hime.record import attach_recorder
+    from hime.record import BackgroundRecorder, EpisodeRecorder
 
-    return attach_recorder(agent, args.record)
+    recorder = BackgroundRecorder(await asyncio.to_thread(EpisodeRecorder, args.record))
+    agent.tick_listeners.append(recorder.add)
+    return recorder
 
 
 def _read_resume(run_dir: Path) -> dict[str, Any]:
