@@ -24,7 +24,8 @@ $(VENV)/bin/python:
 	$(PY) -m venv $(VENV)
 
 $(DEB_STAMP): | $(VENV)/bin/python
-	@if ! ldconfig -p | grep -q libEGL.so.1 || ! ldconfig -p | grep -q libOSMesa; then \
+	@if ! ldconfig -p | grep -q libEGL.so.1 || ! ldconfig -p | grep -q libOSMesa \
+	     || ! ldconfig -p | grep -q libavcodec.so.59; then \
 	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && apt-get install -y -qq --no-install-recommends $(DEBS); \
 	  else sudo apt-get update -qq && sudo apt-get install -y -qq --no-install-recommends $(DEBS); fi; fi
 	touch $@
@@ -41,7 +42,7 @@ lerobot: $(LEROBOT_STAMP)
 
 $(LEROBOT_STAMP): requirements/lerobot.txt | $(STAMP)
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q --no-deps torchvision==0.28.0 torchcodec==0.13.0 lerobot==0.4.4
+	$(BIN)/pip install -q --no-deps torchvision==0.28.0 torchcodec==0.13.0 lerobot==0.4.4 openpi-client==0.1.2
 	$(BIN)/pip install -q -r requirements/lerobot.txt
 	touch $@
 

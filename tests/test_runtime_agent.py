@@ -206,3 +206,23 @@ async def test_user_message_triggers_planner_and_reaches_prompt(tmp_path: Path) 
     assert summary.planner_invocations == 2
     assert "red block into the left box" in turn1_texts[-1]
     assert "red block" not in turn1_texts[0]
+
+
+class BrokenPolicy:
+    def reset(self) -> None:
+        pass
+
+    def infer(self, obs, task):  # type: ignore[no-untyped-def]
+        raise RuntimeError("CUDA out of memory")
+
+
+async def test_a_policy_that_keeps_failing_ends_the_episode_safely(tmp_path: Path) -> None:
+    brain = Brain(turn1=lambda r: TURN1, turn2=turn2_first)
+    memory = ContextualMemory.open(None, backend="numpy", embedder=HashingEmbedder())
+    arm = TinyArm()
+    with ScriptedOpenAIServer(responder=brain) as srv:
+        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=500), arm=arm, memory=memory)
+        agent.scheduler.policy = BrokenPolicy()  # type: ignore[assignment]
+        summary = await agent.run()
+    assert summary.terminated == "fault" and summary.faults["policy"] == 20
+    assert arm.acts == [] and arm.safe_calls == 1

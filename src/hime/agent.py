@@ -24,7 +24,7 @@ import numpy as np
 
 from hime.clock import SimClock, WallClock
 from hime.config import AgentConfig
-from hime.errors import HimeError, RobotError
+from hime.errors import HimeError, PolicyError, RobotError
 from hime.executor import Executor
 from hime.memory.procedural import ProceduralMemory
 from hime.memory.working import WorkingMemory
@@ -41,6 +41,7 @@ log = logging.getLogger(__name__)
 TICK_STATS_EVERY = 50
 NO_PLAN_ATTEMPTS = 3
 NO_PLAN_BACKOFF_S = 1.0
+POLICY_FAILURES_MAX = 20
 
 
 class EpisodeHooks(Protocol):
@@ -143,6 +144,7 @@ class Agent:
         self.working = WorkingMemory(window=cfg.sentry_window, keep=4 * cfg.planner_frames)
         self.scheduler = ChunkScheduler(self.policy, chunk_size=cfg.chunk_size, execute_steps=cfg.execute_steps,
                                         prefetch=cfg.prefetch, blend=cfg.blend, simulated=self.clock.simulated,
+                                        control_hz=cfg.control_hz,
                                         on_chunk=self._on_chunk)
         self.executor = Executor(self.robot, self.scheduler, self.clock, self.trace, self.working,
                                  period=1.0 / cfg.control_hz, step=self.start_step)
@@ -224,6 +226,7 @@ class Agent:
     async def _executor_loop(self) -> None:
         cfg = self.config
         last_task: str | None = None
+        policy_failures = 0
         with self.clock.actor():
             while True:
                 if self.procedural.plan.is_complete:
@@ -239,7 +242,16 @@ class Agent:
                 if task != last_task:
                     self.scheduler.reset()
                     last_task = task
-                await self.executor.tick(task, self.procedural.subtask_index)
+                try:
+                    await self.executor.tick(task, self.procedural.subtask_index)
+                except PolicyError as exc:
+                    # the arm keeps its last command; a policy that keeps failing ends the episode
+                    self.trace.fault("policy", self.step, str(exc))
+                    policy_failures += 1
+                    if policy_failures >= POLICY_FAILURES_MAX:
+                        raise _EpisodeOver("fault") from exc
+                    continue
+                policy_failures = 0
                 self._after_tick(task)
 
     def _after_tick(self, task: str | None) -> None:

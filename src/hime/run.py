@@ -209,13 +209,19 @@ async def run_episode(args: argparse.Namespace) -> EpisodeSummary:
                 for text in resume.get("user_messages", []):
                     agent.procedural.tell(text)
                 agent.procedural.unread = 0
-            recorder = await _recorder(args, agent)
-            with _live(agent, args) as update, _stdin_to(agent):
-                agent.on_update = update
-                summary = await agent.run()
-            if recorder is not None:
-                await recorder.save_episode()
-                await recorder.aclose()
+            recorder = await _recorder(args, agent, cfg)
+            try:
+                with _live(agent, args) as update, _stdin_to(agent):
+                    agent.on_update = update
+                    summary = await agent.run()
+                if recorder is not None:
+                    if summary.terminated == "fault":
+                        await recorder.discard_episode()
+                    else:
+                        await recorder.save_episode()
+            finally:
+                if recorder is not None:
+                    await recorder.aclose()  # finalize: without it the dataset is unreadable
         finally:
             for client in (planner, sentry):
                 if client is not None:
@@ -233,13 +239,13 @@ def open_memory(cfg: AgentConfig, run_dir: Path, args: argparse.Namespace) -> An
                                  policy=policy, budget=cfg.memory_budget, images_dir=run_dir / "frames")
 
 
-async def _recorder(args: argparse.Namespace, agent: Agent) -> Any:
+async def _recorder(args: argparse.Namespace, agent: Agent, cfg: AgentConfig) -> Any:
     """`--record DIR`: every acted tick goes to a LeRobotDataset, written off the event loop."""
     if args.record is None:
         return None
     from hime.record import BackgroundRecorder, EpisodeRecorder
 
-    recorder = BackgroundRecorder(await asyncio.to_thread(EpisodeRecorder, args.record))
+    recorder = BackgroundRecorder(await asyncio.to_thread(EpisodeRecorder, args.record, fps=round(cfg.control_hz)))
     agent.tick_listeners.append(recorder.add)
     return recorder
 
