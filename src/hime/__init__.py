@@ -56,6 +56,9 @@ from hime.vlm.protocol import (
 
 _LAZY = {
     "ContextualMemory": "hime.memory.contextual",
+    "MemoryStoreError": "hime.memory.contextual",
+    "MemoryWriteError": "hime.memory.contextual",
+    "InvalidMemoryOperation": "hime.memory.contextual",
     "MiniLMEmbedder": "hime.memory.embedders",
     "OpenAIEmbedder": "hime.memory.embedders",
     "HashingEmbedder": "hime.memory.embedders",

@@ -53,7 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, default=None, help="continue an interrupted run directory")
     p.add_argument("--grasp-failure-rate", type=float, default=0.1, help="simulator: share of grasps that slip")
     p.add_argument("--sentry-miss-rate", type=float, default=0.3, help="stand-in: share of completions missed")
-    p.add_argument("--memory-backend", default="chroma", choices=("chroma", "numpy", "ephemeral", "http"))
+    p.add_argument("--memory-backend", default=None, choices=("chroma", "server", "numpy", "ephemeral", "http"),
+                   help="chroma (in process; the simulator's default), server (chroma in its own process: the "
+                        "wall clock's default, its writes never stall the control loop), http (--memory-url), "
+                        "numpy, ephemeral")
+    p.add_argument("--memory-url", default=None, help="HOST:PORT of a shared `chroma run` (with --memory-backend http)")
     p.add_argument("--no-live", action="store_true", help="no live terminal view")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -235,8 +239,19 @@ def open_memory(cfg: AgentConfig, run_dir: Path, args: argparse.Namespace) -> An
     from hime.memory.embedders import make_embedder
 
     policy = cfg.memory if cfg.memory in ("active", "append_only", "fifo", "limited_active") else "active"
-    return ContextualMemory.open(run_dir / "memory", backend=args.memory_backend, embedder=make_embedder(cfg.embed),
-                                 policy=policy, budget=cfg.memory_budget, images_dir=run_dir / "frames")
+    backend = args.memory_backend or ("chroma" if args.robot == "sim" and not args.realtime else "server")
+    host = port = None
+    if backend == "http":
+        host, _, port_s = (args.memory_url or "").rpartition(":")
+        if not host or not port_s.isdigit():
+            raise ConfigError("--memory-backend http needs --memory-url HOST:PORT of a `chroma run` server")
+        port = int(port_s)
+    try:
+        return ContextualMemory.open(run_dir / "memory", backend=backend, embedder=make_embedder(cfg.embed),
+                                     policy=policy, budget=cfg.memory_budget, images_dir=run_dir / "frames",
+                                     host=host, port=port)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
 
 
 async def _recorder(args: argparse.Namespace, agent: Agent, cfg: AgentConfig) -> Any:
