@@ -57,6 +57,9 @@ def test_plan_changes_count_subtask_switches_and_keep_history() -> None:
     assert not pm.set_plan(PlanList.from_texts(["a", "b", "c"]), step=5, source="planner")
     assert pm.set_plan(PlanList.from_texts(["a", "b", "c"], done=1), step=9, source="planner")
     assert pm.current_text == "b" and pm.subtask_index == 2 and len(pm.history) == 3
+    # the same pick planned twice in a row: ticking off the first starts a fresh subtask
+    assert pm.set_plan(PlanList.from_texts(["a", "b", "b"], done=2), step=12, source="planner")
+    assert pm.subtask_index == 3
 
 
 def test_single_subtask_planners_build_a_running_plan() -> None:

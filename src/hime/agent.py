@@ -225,7 +225,7 @@ class Agent:
 
     async def _executor_loop(self) -> None:
         cfg = self.config
-        last_task: str | None = None
+        last_index = -1
         policy_failures = 0
         with self.clock.actor():
             while True:
@@ -239,9 +239,9 @@ class Agent:
                     self.executor.rearm()
                     continue
                 await self.executor.wait_deadline()
-                if task != last_task:
-                    self.scheduler.reset()
-                    last_task = task
+                if self.procedural.subtask_index != last_index:
+                    self.scheduler.reset()  # a new subtask, even when its text repeats the last one
+                    last_index = self.procedural.subtask_index
                 try:
                     await self.executor.tick(task, self.procedural.subtask_index)
                 except PolicyError as exc:

@@ -44,10 +44,13 @@ class ProceduralMemory(BaseModel):
 
     def set_plan(self, plan: PlanList, *, step: int, source: str) -> bool:
         """Replace the plan; True when the current subtask changed (the Executor must switch)."""
-        before = self.current_text
+        before = (self.current_text, self.plan.done_count)
         self.plan = plan
         self.history.append(PlanChange(step=step, source=source, plan=plan))
-        changed = self.current_text != before
+        # a new current line, or the same text once more after a line was ticked off (counting
+        # plans the same pick several times in a row): either way a fresh subtask for the Executor
+        text, done = self.current_text, self.plan.done_count
+        changed = text != before[0] or (text is not None and done > before[1])
         if changed:
             self.subtask_index += 1
         return changed
