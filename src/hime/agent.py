@@ -56,6 +56,7 @@ class EpisodeHooks(Protocol):
     def oracle_next(self) -> str | None: ...
     def facts_needed(self) -> list[set[str]] | None: ...
     def subtask_done(self, text: str) -> bool | None: ...
+    def on_subtask(self, index: int, text: str | None) -> None: ...
 
 
 class NoHooks:
@@ -74,10 +75,13 @@ class NoHooks:
     def subtask_done(self, text: str) -> bool | None:
         return None
 
+    def on_subtask(self, index: int, text: str | None) -> None:
+        pass
+
 
 def _complete_hooks(hooks: Any) -> EpisodeHooks:
     """Fill in the hooks an environment does not provide with NoHooks' answers."""
-    missing = [n for n in ("on_step", "progress", "oracle_next", "facts_needed", "subtask_done")
+    missing = [n for n in ("on_step", "progress", "oracle_next", "facts_needed", "subtask_done", "on_subtask")
                if not callable(getattr(hooks, n, None))]
     if not missing:
         return hooks  # type: ignore[no-any-return]
@@ -150,7 +154,7 @@ class Agent:
                                  period=1.0 / cfg.control_hz, step=self.start_step)
         self.planner = Planner(cfg, self.planner_client, self.clock, self.trace, self.procedural, self.working,
                                self.task, memory=self.memory if cfg.uses_contextual_memory else None,
-                               oracle=self.hooks.oracle_next)
+                               oracle=self.hooks.oracle_next, on_subtask=self.hooks.on_subtask)
         self.sentry = (Sentry(cfg, self.sentry_client or self.planner_client, self.clock, self.trace,  # type: ignore[arg-type]
                               self.working, self.task.sentry_criteria, truth=self.hooks.subtask_done)
                        if cfg.sentry_enabled else None)

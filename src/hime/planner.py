@@ -58,6 +58,8 @@ class Planner:
     task: prompts.TaskPrompt
     memory: MemoryStore | None = None
     oracle: Callable[[], str | None] | None = None
+    on_subtask: Callable[[int, str | None], None] | None = None
+    """Told of every new current subtask (index, text): the simulator marks when it began."""
     stats: PlannerStats = field(default_factory=PlannerStats)
     keyframes: list[Any] = field(default_factory=list)
     """Flat-memory baseline: the FIFO of keyframes the model selected (Frames)."""
@@ -276,6 +278,8 @@ class Planner:
 
     def _subtask_changed(self, step: int) -> None:
         self.working.start_subtask(self.procedural.subtask_index)
+        if self.on_subtask is not None:
+            self.on_subtask(self.procedural.subtask_index, self.procedural.current_text)
         self.trace.event("subtask", step, index=self.procedural.subtask_index,
                          text=self.procedural.current_text, complete=self.procedural.plan.is_complete)
 
