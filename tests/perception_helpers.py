@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from PIL import Image
 
-from hime.robots import kinematics
 from hime.sim import catalog, scene, skills
 from hime.sim.perception import INGREDIENTS, TOYS
 from hime.sim.scene import ObjectPlacement, SceneLayout
@@ -122,6 +121,8 @@ class Shot:
     at_home: bool
     on_table: dict[str, str]
     """Object kind -> place for objects resting outside boxes and bowls (what the front view can see)."""
+    on_table_all: dict[str, set[str]]
+    """Object kind -> every such place holding a copy (counting has several of each)."""
     inside: dict[str, list[str]]
     """Box/bowl -> kinds resting in it."""
     recipe: dict[str, int] | None
@@ -136,6 +137,12 @@ class Episode:
     subtasks: list[str]
     vocabulary: list[str]
     shots: list[Shot] = field(default_factory=list)
+    unplanned: str | None = None
+    """The first subtask the skills could not plan (the episode stops there)."""
+
+
+PLATE_SLOTS = [(-0.025, -0.02), (-0.025, 0.02), (0.005, 0.0)]
+"""Copies on an ingredient plate, apart (no pushing) and within reach from the travel height."""
 
 
 def object_search(seed: int) -> Episode:
@@ -166,8 +173,7 @@ def counting(seed: int) -> Episode:
     objs = []
     for ing, plate in zip(ings, plates, strict=True):
         px, py, _ = catalog.PLACES[plate].xyz
-        reach = [(dx, dy) for dx, dy in scene.slots(plate) if kinematics.reachable(np.array([px + dx, py + dy, skills.SAFE_Z]))]
-        for j, (dx, dy) in enumerate(reach[:4]):
+        for j, (dx, dy) in enumerate(PLATE_SLOTS):
             objs.append(ObjectPlacement(id=f"{ing}#{j}", kind=ing,
                                         xyz=(px + dx, py + dy, scene.floor_z(plate) + scene.rest_height(ing) + 0.001)))
     n_rows = int(rng.integers(1, 4))
@@ -221,6 +227,7 @@ def _over(world: SimWorld) -> str | None:
 def _shot(world: SimWorld, ep: Episode, subtask: str, last: bool) -> Shot:
     obs = world.observe()
     on_table: dict[str, str] = {}
+    on_table_all: dict[str, set[str]] = {}
     inside: dict[str, list[str]] = {}
     for oid in world.object_ids:
         place = world.place_of(oid)
@@ -231,27 +238,33 @@ def _shot(world: SimWorld, ep: Episode, subtask: str, last: bool) -> Shot:
             inside.setdefault(place, []).append(kind)
         else:
             on_table.setdefault(kind, place)
+            on_table_all.setdefault(kind, set()).add(place)
     held = world.holding()
     return Shot(
         wrist=obs.images["wrist"], front=obs.images["front"], subtask=subtask, last=last,
         held=scene.kind_of(held) if held else None, looking_into=world.looking_into(), over=_over(world),
-        at_home=world.at_home(), on_table=on_table, inside=inside, recipe=ep.layout.recipe,
+        at_home=world.at_home(), on_table=on_table, on_table_all=on_table_all, inside=inside, recipe=ep.layout.recipe,
         places=list(ep.layout.places),
     )
 
 
-def run_episode(ep: Episode, stride: int = 8) -> Episode:
-    """Execute the episode's subtasks with the scripted skills, keeping every `stride`-th frame."""
+def run_episode(ep: Episode, stride: int = 8, only: str | None = None) -> Episode:
+    """Execute the episode's subtasks with the scripted skills, keeping every `stride`-th frame
+    and the last of each subtask; `only` runs just the subtasks starting with it (e.g. "inspect")."""
     world = SimWorld(ep.layout, seed=ep.seed)
     world.connect()
     try:
         ep.shots.append(_shot(world, ep, "start", True))
         for text in ep.subtasks:
+            if only is not None and not text.startswith(only):
+                continue
             skill = skills.parse_subtask(text)
             assert skill is not None, text
             s = world.joints()
             traj = skills.plan(skill, s[:6], float(s[6]), WorldView(world))
-            assert traj is not None, f"seed {ep.seed}: cannot plan {text!r}"
+            if traj is None:  # an object rolled out of reach: the rest of the episode is moot
+                ep.unplanned = text
+                break
             for i, row in enumerate(traj.actions):
                 world.act(row)
                 if i % stride == stride - 1 and i < len(traj.actions) - 1:

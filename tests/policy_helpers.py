@@ -144,3 +144,32 @@ class LoopbackOpenPIServer:
             if self.drop_after is not None and replies >= self.drop_after:
                 ws.close()
                 return
+
+
+def save_random_diffusion(path: object, image_hw: tuple[int, int] = (32, 32)) -> None:
+    """A tiny random Diffusion policy (keeps an observation history: the select_action path)."""
+    from hime.policies import tvshim
+
+    tvshim.install()
+
+    import torch
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+
+    torch.manual_seed(0)
+    inputs = {"observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, *image_hw)),
+              "observation.state": PolicyFeature(FeatureType.STATE, (ACTION_DIM,))}
+    cfg = DiffusionConfig(device="cpu", input_features=inputs,
+                          output_features={"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))},
+                          down_dims=(16, 32), diffusion_step_embed_dim=16, num_inference_steps=3,
+                          spatial_softmax_num_keypoints=8, n_groups=4, pretrained_backbone_weights=None,
+                          crop_shape=None, push_to_hub=False)
+    stats = {"observation.images.front": {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.25)},
+             "observation.state": {"min": torch.full((ACTION_DIM,), -2.0), "max": torch.full((ACTION_DIM,), 2.0)},
+             "action": {"min": torch.full((ACTION_DIM,), -2.0), "max": torch.full((ACTION_DIM,), 2.0)}}
+    policy = DiffusionPolicy(cfg)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
+    for part in (policy, pre, post):
+        part.save_pretrained(path)

@@ -26,14 +26,14 @@ FAST_ARM = ArmConfig(profile_velocity=0, sleep_timeout_s=3.0)
 """Servos at their Velocity Limit (pi rad/s): the sleep pose is reached in about half a second."""
 
 
-@pytest.fixture
-def emulator() -> Iterator[DxlEmulator]:
+@pytest.fixture(name="emulator")
+def emulator_fixture() -> Iterator[DxlEmulator]:
     with DxlEmulator(build_chain(WX250S)) as emu:
         yield emu
 
 
-@pytest.fixture
-def arm(emulator: DxlEmulator) -> Iterator[WidowXArm]:
+@pytest.fixture(name="arm")
+def arm_fixture(emulator: DxlEmulator) -> Iterator[WidowXArm]:
     a = make_arm(emulator.port)
     a.connect()
     try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import sys
 from pathlib import Path
@@ -108,10 +109,21 @@ def test_cli_runs_the_grid_and_the_sentry_analysis_with_the_runtime_arguments(tm
     analyses = (out / "analyses.md").read_text()
     assert "| 1 | 1 | 1 | 0 | 1 | 0 | 0 | 0% | - |" in analyses  # the fake's window-1 Sentry is wrong
     assert "| 8 | 1 | 1 | 1 | 0 | 0 | 0 | 100% | 100% |" in analyses
-    assert (out / "table.md").exists() and (out / "results.csv").exists()
+    assert "for 4 trials run over 1 invocation(s), jobs 2" in (out / "table.md").read_text()
+    assert (out / "results.csv").exists()
     invocations = [json.loads(line) for line in (out / "invocations.jsonl").read_text().splitlines()]
     assert invocations[0]["ran"] == 4 and invocations[0]["wall_s"] >= 0
     # run again: everything is finished, nothing runs
     log.unlink()
     assert main(argv, command_factory=fake_command_factory(log)) == 0
     assert ran(log) == []
+
+
+def test_without_a_terminal_each_trial_logs_a_line_with_its_eta(tmp_path: Path) -> None:
+    buffer = io.StringIO()
+    console = Console(file=buffer, force_terminal=False, width=200)
+    run_grid(grid_specs(["counting"], ["hime"], [0, 1]), tmp_path / "g", console=console,
+             command_factory=fake_command_factory(tmp_path / "log"))
+    lines = [line for line in buffer.getvalue().splitlines() if line.startswith("[")]
+    assert len(lines) == 2 and lines[0].startswith("[1/2] done ") and "ETA" in lines[0]
+    assert lines[1].startswith("[2/2] done ") and lines[1].endswith("ETA 0 s")

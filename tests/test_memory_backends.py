@@ -3,12 +3,14 @@ Ephemeral, Persistent and Http (a real `chroma run` on 127.0.0.1)."""
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 
 import pytest
 
 from hime.errors import EmbeddingError
 from hime.memory import ContextualMemory, InvalidMemoryOperation, MemoryWriteError
+from hime.memory.contextual import document
 from hime.schema import MemoryOperation
 from memory_helpers import (
     BACKENDS,
@@ -190,6 +192,18 @@ def test_apply_batch_and_validation(factory: Factory) -> None:
     assert (mem.load_image(rec) == frame(2)).all()
 
 
+def test_update_cannot_empty_a_record(factory: Factory) -> None:
+    mem = factory.open()
+    bare = mem.create([], "text only")
+    tagged = mem.create(["left box"], "")
+    valid, rejected = mem.validate([op("UPDATE", id=bare, text="  "), op("UPDATE", id=tagged, text="now text")],
+                                   n_images=0)
+    assert [o.id for o in valid] == [tagged] and "neither tags nor text" in rejected[0][1]
+    with pytest.raises(InvalidMemoryOperation):
+        mem.update(bare, text="")
+    assert mem.get(bare).text == "text only"
+
+
 # -- images ---------------------------------------------------------------------------------
 
 
@@ -274,7 +288,15 @@ def test_cosine_space_and_dimension_guard(factory: Factory) -> None:
     mem = factory.open()
     mem.create(["x"], "short")
     mem.create(["y"], "a much longer sentence about short things and more words")
-    assert mem.search("short")[0].record.text == "short"
+    hits = mem.search("short sentence")
+    assert [h.match for h in hits] == ["text", "text"]
+    for h in hits:  # scores are cosines (with chroma's default l2 they would come back as 2cos-1)
+        q, d = mem.embedder.embed(["short sentence", document(h.record)])
+        assert h.score == pytest.approx(float(q @ d), abs=1e-4)
+    if factory.kind not in {"numpy", "numpy_persistent"}:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # "legacy" = no EF, by design
+            assert mem.backend.col.configuration["hnsw"]["space"] == "cosine"
     if factory.kind in {"numpy_persistent", "persistent", "http"}:
         from hime.memory import HashingEmbedder
 
@@ -297,3 +319,43 @@ def test_open_rejects_bad_arguments(tmp_path) -> None:
         ContextualMemory.open(backend="sqlite")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="host and port"):
         ContextualMemory.open(backend="http")
+
+
+def test_concurrent_writers_and_readers(factory: Factory) -> None:
+    """The runtime calls the memory from worker threads; validate runs lock-free on the loop."""
+    import threading
+
+    mem = factory.open()
+    errors: list[BaseException] = []
+    stop = threading.Event()
+
+    def writer(w: int) -> None:
+        try:
+            for i in range(10):
+                mem.create([f"writer {w}"], f"fact {i} of writer {w}")
+        except BaseException as exc:
+            errors.append(exc)
+
+    def reader() -> None:
+        try:
+            while not stop.is_set():
+                mem.query("fact of writer")
+                mem.validate([op("DELETE", id=1)], n_images=0)
+                mem.records()
+        except BaseException as exc:
+            errors.append(exc)
+
+    threads = [threading.Thread(target=writer, args=(w,)) for w in range(4)]
+    readers = [threading.Thread(target=reader) for _ in range(2)]
+    for t in threads + readers:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    stop.set()
+    for t in readers:
+        t.join(timeout=10)
+    assert not errors, errors
+    assert sorted(r.id for r in mem.records()) == list(range(1, 41))
+    for w in range(4):
+        exact = [h.record.id for h in mem.search(f"writer {w}", k=20) if h.match == "exact_tag"]
+        assert len(exact) == 10 and all(mem.get(i).tags == [f"writer {w}"] for i in exact)

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from hime.memory import ContextualMemory, HashingEmbedder
+from hime.memory import ContextualMemory, HashingEmbedder, MemoryStoreError, MemoryWriteError
+from hime.schema import MemoryOperation
 
 WRITER = textwrap.dedent("""
     import sys
@@ -79,14 +80,32 @@ def test_sigkill_leaves_a_clean_prefix(tmp_path: Path, backend: str) -> None:
         assert len(again) >= n + 1 + acks2 * 3 and (len(again) - n - 1) % 3 == 0
 
 
-def test_server_backend_persists_across_restarts(tmp_path: Path) -> None:
+def test_server_backend_persists_and_replaces_an_orphan(tmp_path: Path) -> None:
+    """`server` keeps chroma in its own process. An owner killed with SIGKILL cannot stop that
+    process, and two servers on one path would corrupt it, so the next open stops the orphan.
+    A server that dies mid-episode surfaces as HimeError, never as a half-applied batch."""
+    from hime.memory import chroma
+
     path = tmp_path / "memory"
     mem = ContextualMemory.open(path, backend="server", embedder=HashingEmbedder())
-    proc = mem.backend._server
+    first = mem.backend._server
     a = mem.create(["left box"], "holds a red block", step=4, turn=1)
     mem.delete(mem.create(["tmp"], "gone"))
     mem.close()
-    assert proc is not None and proc.poll() is not None  # the memory stopped its server
-    with ContextualMemory.open(path, backend="server", embedder=HashingEmbedder()) as mem:
-        assert [r.id for r in mem.records()] == [a] and mem.next_id == 3
-        assert mem.query("left box")[0].history[0].turn == 1
+    assert first is not None and first.poll() is not None  # close() stops the server it started
+    orphan, _ = chroma.start_server(path)  # as if an owner died: nobody will stop this server
+    with ContextualMemory.open(path, backend="server", embedder=HashingEmbedder()) as again:
+        assert orphan.wait(timeout=15) is not None  # stopped, not left running beside the new one
+        assert [r.id for r in again.records()] == [a] and again.next_id == 3
+        assert again.query("left box")[0].history[0].turn == 1
+        server = again.backend._server
+        assert server is not None
+        # the server dies mid-episode: HimeErrors (the Planner logs a fault), state unchanged
+        server.kill()
+        server.wait(timeout=10)
+        with pytest.raises(MemoryWriteError):
+            again.apply([MemoryOperation(type="UPDATE", id=a, text="changed")], images=[], step=1, turn=1)
+        with pytest.raises(MemoryStoreError):
+            again.query("red block")
+        assert again.get(a).text == "holds a red block" and len(again) == 1
+

@@ -160,8 +160,9 @@ async def test_failed_prefetch_runs_on_the_buffer_then_recovers() -> None:
     assert [s for s, _ in policy.calls][:3] == [0, 5, 6]  # failed at the boundary, retried next tick
 
 
-async def test_failure_with_an_empty_queue_raises_policy_error() -> None:
-    sched = ChunkScheduler(CountingPolicy(fail_on_calls={0}))
+@pytest.mark.parametrize("simulated", [False, True])
+async def test_failure_with_an_empty_queue_raises_policy_error(simulated: bool) -> None:
+    sched = ChunkScheduler(CountingPolicy(fail_on_calls={0}), simulated=simulated)
     with pytest.raises(PolicyError, match="injected failure"):
         await sched.next_action(obs_at(0), "pick")
     # the loop survives: the next tick asks again

@@ -61,27 +61,49 @@ def test_loaded_act_matches_the_saved_model(act_dir: tuple[Path, object]) -> Non
     assert not np.allclose(chunk, other)
 
 
-async def test_act_drives_an_episode_through_the_scheduler(act_dir: tuple[Path, object]) -> None:
+async def test_act_drives_a_simulated_episode_and_it_is_recorded(act_dir: tuple[Path, object], tmp_path: Path) -> None:
+    """The whole Executor path: MuJoCo cameras -> ACT via the scheduler -> the arm -> a LeRobotDataset."""
+    import asyncio
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
     from hime.policies.lerobot import LeRobotPolicy
+    from hime.record import BackgroundRecorder, EpisodeRecorder
+    from hime.sim.world import SimWorld
+    from sim_helpers import small_layout
 
     policy = LeRobotPolicy.from_pretrained(act_dir[0])
     stats: list[ChunkStats] = []
     clock = SimClock()
     sched = ChunkScheduler(policy, simulated=True, sim_latency_steps=1, on_chunk=stats.append)
-    rng = np.random.default_rng(0)
-    state = np.zeros(ACTION_DIM)
-    executed = []
-    with clock.actor():
-        for step in range(30):
-            await clock.sleep_until(step * 0.1)
-            action = await sched.next_action(camera_obs(step, rng, state), "inspect left box")
-            assert action.shape == (ACTION_DIM,) and np.isfinite(action).all()
-            state = action  # a position-controlled arm reaches its target within the tick
-            executed.append(action)
+    recorder = BackgroundRecorder(EpisodeRecorder(tmp_path / "demos"))
+    world = SimWorld(small_layout())
+    await asyncio.to_thread(world.connect)
+    tasks = ["inspect left box"] * 12 + ["pick up red block from table and place it to plate"] * 18
+    states = []
+    try:
+        with clock.actor():
+            for step, task in enumerate(tasks):
+                await clock.sleep_until(step * 0.1)
+                if step == 12:
+                    sched.reset()  # the Planner moved on to the next subtask
+                obs = (await asyncio.to_thread(world.observe)).model_copy(update={"step": step})
+                action = await sched.next_action(obs, task)
+                await asyncio.to_thread(world.act, action)
+                recorder.add(obs, action, task)
+                states.append(obs.state)
+    finally:
+        await asyncio.to_thread(world.disconnect)
     await sched.aclose()
-    assert sched.stalls == 0 and len(stats) == 6  # a chunk every 5 steps
-    assert [s.obs_step for s in stats] == [0, 4, 9, 14, 19, 24]
-    assert len({tuple(a) for a in executed}) == 30  # every tick a distinct action from the model
+    assert await recorder.save_episode() == 0
+    await recorder.aclose()
+    assert sched.stalls == 0 and sched.cold_starts == 2
+    assert [(s.task[:7], s.obs_step) for s in stats] == [("inspect", 0), ("inspect", 4), ("inspect", 9),
+                                                         ("pick up", 12), ("pick up", 16), ("pick up", 21),
+                                                         ("pick up", 26)]
+    assert not np.allclose(states[0], states[-1])  # the arm moved under the policy's commands
+    ds = LeRobotDataset("local/hime", root=tmp_path / "demos")
+    assert ds.num_frames == 30 and [ds[i]["task"] for i in (0, 11, 12, 29)] == [tasks[i] for i in (0, 11, 12, 29)]
 
 
 def test_mapping_errors_are_clear(act_dir: tuple[Path, object], tmp_path: Path) -> None:
@@ -107,3 +129,20 @@ def test_wrong_action_dimension_is_refused(tmp_path: Path) -> None:
     save_random_act(tmp_path, cameras=("front",), action_dim=6, image_hw=(32, 32))
     with pytest.raises(PolicyError, match=r"action has shape \(6,\)"):
         LeRobotPolicy.from_pretrained(tmp_path)
+
+
+@pytest.mark.slow
+def test_history_keeping_policy_returns_its_whole_action_queue(tmp_path: Path) -> None:
+    from hime.policies.lerobot import LeRobotPolicy
+    from policy_helpers import save_random_diffusion
+
+    save_random_diffusion(tmp_path)
+    policy = LeRobotPolicy.from_pretrained(tmp_path, image_keys={"front": "observation.images.front"})
+    assert policy.type == "diffusion"
+    rng = np.random.default_rng(0)
+    first = policy.infer(camera_obs(0, rng), "x")
+    second = policy.infer(camera_obs(1, rng), "x")
+    assert first.shape == second.shape == (8, ACTION_DIM)  # n_action_steps, each call a fresh chunk
+    assert np.isfinite(first).all() and np.abs(first).max() <= 2.0 + 1e-6  # un-normalised to [min, max]
+    assert not np.allclose(first, second)
+    assert len(policy.policy._queues["action"]) == 0

@@ -8,7 +8,6 @@ import time
 import dynamixel_sdk as sdk
 import pytest
 import serial
-from robot_helpers import emulator, sdk_port, spawn, wait_ping  # noqa: F401 - fixture
 
 from hime.robots.dxl_emulator import (
     DxlEmulator,
@@ -22,6 +21,7 @@ from hime.robots.dxl_emulator import (
     unstuff,
 )
 from hime.robots.wx250s import WX250S, rad_to_pulse
+from robot_helpers import emulator_fixture, sdk_port, spawn, wait_ping  # noqa: F401 - fixtures by name
 
 IDS = [1, 2, 4, 6, 7, 8, 9]
 
@@ -145,3 +145,4 @@ def test_injected_comm_faults_as_the_sdk_sees_them(emulator: DxlEmulator, fault:
     emulator.clear_faults()
     assert ph.read4ByteTxRx(port, 4, 132)[1] == sdk.COMM_SUCCESS
     port.closePort()
+

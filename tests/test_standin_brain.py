@@ -6,6 +6,8 @@ each test states what the frames show and checks what a careful model would answ
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from hime.schema import MemoryRecord, PlanItem, PlanList
@@ -35,6 +37,13 @@ SCRIPT = {
     8: {"front_objects": {}, "arm_home": False},
     11: {"wrist_place_kind": "box_interior", "wrist_objects": ["blue ball"], "wrist_over": "middle box"},
     12: {"wrist_place_kind": "box_interior", "wrist_objects": ["green cylinder"], "wrist_over": "right box"},
+    13: {"wrist_place_kind": "box_interior", "wrist_objects": ["blue ball"]},  # where? the front view cannot tell
+    14: {"held": "purple block", "front_objects": {}},
+    15: {"wrist_place_kind": "plate", "front_objects": {"purple block": "plate"}},
+    16: {"wrist_place_kind": "plate", "front_objects": {"purple block": "plate"}, "arm_home": True},
+    18: {"wrist_place_kind": "box_interior", "wrist_objects": ["red block", "yellow duck"], "wrist_over": "storage box"},
+    17: {"wrist_place_kind": "card", "recipe": {"tomato": 1},  # a glimpse of the card in passing
+         "front_objects": {"tomato": "left plate", "cheese": "middle plate", "lettuce": "right plate"}},
 }
 
 
@@ -338,3 +347,73 @@ def test_flat_memory_nominates_informative_frames_and_uses_keyframes() -> None:
 def test_unknown_prompt_gets_plain_text() -> None:
     out = brain().answer(request([{"role": "user", "content": "hello"}]))
     assert "stand-in" in out
+
+
+def test_remembered_user_words_count_when_the_prompt_no_longer_has_them() -> None:
+    said = MemoryRecord(id=7, tags=["user", "preference"], text='User said: "Please make it one more serving."')
+    pl = plan(["inspect recipe card", PICK_TOMATO], "pick up cheese from middle plate and place it to bowl")
+    instruction = COUNT.replace("2 servings", "1 serving")
+    _, reply = two_turns(brain(), instruction, pl, [6], [RECIPE, said])
+    assert reply.plan is not None
+    assert len(lines(reply.plan, "current") + lines(reply.plan, "pending")) == 5
+    _, forgot = two_turns(brain(), instruction, pl, [6], [RECIPE])
+    assert forgot.plan is not None
+    assert len(lines(forgot.plan, "current") + lines(forgot.plan, "pending")) == 2
+
+
+def test_an_instruction_of_no_known_family_is_followed_literally() -> None:
+    instruction = "Inspect the left plate, then pick up the red block from spot 1 and put it onto the plate."
+    _, reply = two_turns(brain(), instruction, PlanList(), [1], [])
+    assert reply.plan is not None
+    assert [i.text for i in reply.plan.items] == [
+        "inspect left plate", "pick up red block from spot 1 and place it to plate"]
+
+
+def test_first_call_remembers_what_lies_on_the_table() -> None:
+    _, reply = two_turns(brain(), OS, PlanList(), [1], [])
+    table = [op for op in reply.operations if op.type == "CREATE" and "table_objects" in op.tags]
+    assert len(table) == 1 and "blue ball" in (table[0].text or "") and table[0].image_index == 1
+
+
+def test_delivery_judged_from_a_sample_over_the_subtask() -> None:
+    """The Planner's frames are spread over the subtask: carried early, on the plate at the end."""
+    pl = plan([*INSPECTED, "pick up red block from table and place it to left box",
+               "pick up blue ball from table and place it to middle box"],
+              "pick up purple block from right box and place it to plate")
+    said = ("I just put a purple block into the right box.",)
+    _, reply = two_turns(brain(), OS, pl, [12, 14, 14, 15, 16], box_records(), said)
+    assert reply.plan is not None and reply.plan.is_complete
+
+
+def test_sentry_needs_a_resting_arm_when_it_cannot_tell_which_box() -> None:
+    b = brain()
+    assert not sentry(b, "inspect middle box", [1, 2, 13])  # leaving a box looks the same
+    assert sentry(b, "inspect middle box", [1, 13, 13, 13])  # hovering over an interior
+
+
+def test_a_user_record_mentioning_the_original_spot_is_a_preference() -> None:
+    from hime.sim.standin.facts import read_record
+
+    rec = MemoryRecord(id=1, tags=["user", "preference"],
+                       text='User said: "Later restore every toy to its original spot."')
+    fact = read_record(rec)
+    assert fact is not None and fact.kind == "pref"
+
+
+def test_a_glimpse_of_the_card_does_not_overwrite_the_remembered_recipe() -> None:
+    pl = plan(["inspect recipe card", PICK_TOMATO], "pick up cheese from middle plate and place it to bowl")
+    _, reply = two_turns(brain(), COUNT, pl, [6, 17, 6], [RECIPE])
+    assert not [op for op in reply.operations if op.type in ("UPDATE", "CREATE") and "recipe" in op.tags]
+    assert reply.plan is not None
+    assert len(lines(reply.plan, "current") + lines(reply.plan, "pending")) == 5
+
+
+def test_transient_asked_to_put_back_looks_into_the_storage_box_then_guesses() -> None:
+    said = ["Now put everything back."]
+    first = parse_transient_reply(brain().answer(request(P.transient_messages(task(REARR), "reset", said, frame(8)))))
+    assert first.plan is not None and first.plan.current is not None
+    assert first.plan.current.text == "inspect storage box"
+    msgs = P.transient_messages(task(REARR), "inspect storage box", said, frame(18))
+    nxt = parse_transient_reply(brain().answer(request(msgs)))
+    assert nxt.plan is not None and nxt.plan.current is not None
+    assert re.match(r"pick up (red block|yellow duck) from storage box and place it to spot \d", nxt.plan.current.text)

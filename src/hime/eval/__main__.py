@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import time
 from collections.abc import Sequence
@@ -171,12 +172,27 @@ def main(argv: Sequence[str] | None = None, command_factory: CommandFactory = hi
 def _log_invocation(grid_dir: Path, outcomes: list[TrialOutcome], wall_s: float, jobs: int) -> None:
     """One line per invocation in GRID/invocations.jsonl: the wall time of the grid as it ran."""
     ran = [o for o in outcomes if o.status != "skipped"]
-    record = {"finished": datetime.now(UTC).isoformat(timespec="seconds"), "wall_s": round(wall_s, 1),
+    record = {"finished": datetime.now(UTC).isoformat(timespec="seconds"), "code": _code_version(),
+              "wall_s": round(wall_s, 1),
               "jobs": jobs, "trials": len(outcomes), "ran": len(ran),
               "failed": sum(o.status == "failed" for o in outcomes),
               "trial_wall_s_mean": round(sum(o.wall_s for o in ran) / len(ran), 2) if ran else None}
     with (grid_dir / "invocations.jsonl").open("a") as f:
         f.write(json.dumps(record) + "\n")
+
+
+def _code_version() -> str | None:
+    """The git commit of the code the trials ran (with `+dirty` for uncommitted changes), so a
+    table can be traced to the code that made it; None outside a checkout."""
+    root = Path(__file__).resolve().parents[3]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+dirty" if dirty else "")
 
 
 if __name__ == "__main__":

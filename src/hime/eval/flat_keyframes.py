@@ -19,8 +19,9 @@ def cluster_keyframes(
 ) -> list[int]:
     """Keyframe indices (ascending, at most `max_keyframes`) from every nomination so far.
 
-    `nominations` are global frame indices (an episode-wide counter, not the 1-based position in one
-    request), repeats allowed: a frame nominated twice weighs twice in its cluster's median.
+    `nominations` are episode-wide frame indices (the runtime passes control steps, one frame a
+    step; never the 1-based position inside one request, which would merge unrelated frames of
+    different calls), repeats allowed: a frame nominated twice weighs twice in its cluster's median.
     Single linkage in 1D means: sort, and start a new cluster wherever the gap to the previous
     nomination exceeds `merge_distance`. The representative is the lower median so that it is
     always a frame that was actually nominated (an average of two indices may name a frame the

@@ -230,6 +230,9 @@ class GroupStats(BaseModel):
     method: str
     trials: int
     failed: int
+    faulted: int = 0
+    """Scored trials whose episode ended in a fault (endpoint down, robot error): shown beside
+    the scores because a grid full of them measures the setup, not the memory design."""
     metrics: dict[str, Interval]
 
 
@@ -251,6 +254,7 @@ def group_stats(
         ok = [r for r in members if r.get("status", "ok") == "ok"]
         out[key] = GroupStats(
             task=key[0], method=key[1], trials=len(ok), failed=len(members) - len(ok),
+            faulted=sum(1 for r in ok if r.get("terminated") == "fault"),
             metrics={m: mean_ci((_number(r.get(m)) for r in ok), bounds=METRIC_BOUNDS.get(m, _UNBOUNDED))
                      for m in metrics},
         )

@@ -153,17 +153,19 @@ def table_markdown(rows: Sequence[Row], title: str = "Results") -> str:
               "|---|---|" + "---|" * len(TABLE_METRICS) + "\n")
     parts = [f"# {title}\n",
              "Mean and 95% t-interval over trials (failed = trial crashed without a summary, not "
-             "scored). Task progress and memory hit in %, API calls = Planner requests per "
+             "scored; an episode that ended in a fault is scored). Task progress and memory hit in %, API calls = Planner requests per "
              "ground-truth subtask, memory size = records at the end.\n"]
     sections = [(TASK_NAMES.get(t, t), {m: stats[(t, m)] for m in methods if (t, m) in stats}) for t in tasks]
-    sections.append(("Average over tasks (trials pooled)", pooled_by_method(rows)))
+    if len(tasks) > 1:
+        sections.append(("Average over tasks (trials pooled)", pooled_by_method(rows)))
     for name, per_method in sections:
         parts.append(f"\n## {name}\n\n" + header)
         for method in methods:
             if method not in per_method:
                 continue
             s = per_method[method]
-            n = f"{s.trials}" + (f" (+{s.failed} failed)" if s.failed else "")
+            notes = [f"{s.faulted} ended in a fault"] * bool(s.faulted) + [f"+{s.failed} failed"] * bool(s.failed)
+            n = f"{s.trials}" + (f" ({', '.join(notes)})" if notes else "")
             cells = " | ".join(format_interval(s.metrics[m], m) for m in TABLE_METRICS)
             parts.append(f"| {METHOD_NAMES.get(method, method)} | {n} | {cells} |\n")
     return "".join(parts)
@@ -206,7 +208,7 @@ def plot_grouped(
             errs.append((0.0, 0.0) if math.isnan(iv.low) else ((iv.mean - iv.low) * scale, (iv.high - iv.mean) * scale))
         yerr = [[e[0] for e in errs], [e[1] for e in errs]]
         ax.bar(xs, ys, width, yerr=yerr, capsize=2, error_kw={"elinewidth": 0.8, "ecolor": "#444"},
-               label=METHOD_NAMES.get(method, method))
+               label=METHOD_NAMES.get(method, method), color=method_color(method))
     ax.set_xticks(range(len(groups)), [g[0] for g in groups])
     ax.set_ylabel(METRIC_TITLES.get(metric, metric) + (" (%)" if scale == 100.0 else ""))
     if scale == 100.0:
@@ -215,6 +217,30 @@ def plot_grouped(
     ax.legend(fontsize=7, ncols=min(3, len(present)), loc="upper left", bbox_to_anchor=(0, -0.08))
     ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
+
+
+def wall_time_note(grid_dir: Path) -> str:
+    """The grid's wall time from GRID/invocations.jsonl (one line per `hime.eval` invocation)."""
+    path = grid_dir / "invocations.jsonl"
+    if not path.exists():
+        return ""
+    runs = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    ran = sum(r["ran"] for r in runs)
+    wall = sum(r["wall_s"] for r in runs)
+    jobs = sorted({r["jobs"] for r in runs})
+    per_trial = f", {wall / ran:.1f} s of grid time per trial" if ran else ""
+    codes = sorted({str(r.get("code")) for r in runs if r.get("code")})
+    code = f" Code: {', '.join(codes)}." if codes else ""
+    return (f"\nWall time: {wall:.0f} s ({wall / 3600:.2f} h) for {ran} trials run over {len(runs)} "
+            f"invocation(s), jobs {'/'.join(map(str, jobs))}{per_trial}.{code}\n")
+
+
+def method_color(method: str) -> Any:
+    """One colour per method across every plot, so HiMe is the same bar in each figure."""
+    from matplotlib import colormaps
+
+    rank, _ = _method_rank(method)
+    return colormaps["tab10"](rank) if rank < 10 else ("#4d4d4d" if rank == 10 else "#b0b0b0")
 
 
 def _save(fig: Figure, path: str | Path) -> Path:
@@ -230,7 +256,7 @@ def write_grid_report(grid_dir: str | Path) -> list[Path]:
     grid_dir = Path(grid_dir)
     rows = collect_rows(grid_dir)
     written = [write_results_csv(rows, grid_dir / "results.csv")]
-    (grid_dir / "table.md").write_text(table_markdown(rows))
+    (grid_dir / "table.md").write_text(table_markdown(rows) + wall_time_note(grid_dir))
     (grid_dir / "paper_comparison.md").write_text(
         "# The paper (real robot, GPT-4o) beside the simulator (stand-in VLM)\n\n" + paper_comparison_markdown(rows))
     written += [grid_dir / "table.md", grid_dir / "paper_comparison.md"]
@@ -357,7 +383,7 @@ def write_report_html(run_dir: str | Path) -> Path:
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>HiMe episode {html.escape(run_dir.name)}"
              f"</title><style>{_CSS}</style></head><body><h1>Episode {html.escape(run_dir.name)}</h1>"]
     if summary is not None:
-        cells = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>"
+        cells = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(_short(v))}</td></tr>"
                         for k, v in summary.model_dump().items())
         parts.append(f"<h2>Summary</h2><table>{cells}</table>")
     else:
@@ -426,7 +452,14 @@ def _event_details(e: Mapping[str, Any], run_dir: Path) -> str:
         return f"{e.get('done')}/{e.get('total')} ground-truth subtasks done"
     if kind in ("user_message", "fault"):
         return esc(" ".join(str(e.get(k, "")) for k in ("kind", "text", "message") if e.get(k)))
-    return esc(json.dumps({k: v for k, v in e.items() if k not in ("event", "step", "t")}, ensure_ascii=False))
+    rest = json.dumps({k: v for k, v in e.items() if k not in ("event", "step", "t")}, ensure_ascii=False)
+    if len(rest) <= 200:
+        return esc(rest)
+    return f"<details><summary>{esc(rest[:120])}…</summary><pre>{esc(rest)}</pre></details>"
+
+
+def _short(value: Any) -> str:
+    return f"{value:.3f}" if isinstance(value, float) else str(value)
 
 
 def _rel(path: Path, run_dir: Path) -> str:

@@ -120,6 +120,7 @@ async def _run_grid(
     with Progress(*columns, console=console, disable=not show, transient=False) as bar:
         task_id = bar.add_task(f"trials ({len(outcomes)} already done)", total=len(todo), failed=0)
         failed = 0
+        started = time.monotonic()
 
         async def one(i: int) -> None:
             nonlocal failed
@@ -128,9 +129,17 @@ async def _run_grid(
             outcomes[i] = outcome
             if outcome.status == "failed":
                 failed += 1
-                bar.console.print(f"[red]failed[/red] {specs[i].directory(out)}: "
-                                  f"rc={outcome.returncode} {outcome.error.strip().splitlines()[-1:]}")
+                bar.console.print(f"failed {specs[i].directory(out)}: "
+                                  f"rc={outcome.returncode} {(outcome.error.strip().splitlines() or [''])[-1]}",
+                                  soft_wrap=True, markup=False)
             bar.update(task_id, advance=1, failed=failed)
+            finished = sum(1 for j in todo if j in outcomes)
+            if show and not bar.console.is_terminal:  # a log file gets one line per trial instead of a bar
+                elapsed = time.monotonic() - started
+                eta = elapsed / finished * (len(todo) - finished)
+                bar.console.print(f"[{finished}/{len(todo)}] {outcome.status} {specs[i].directory(out)} "
+                                  f"in {outcome.wall_s:.0f} s; elapsed {elapsed:.0f} s, ETA {eta:.0f} s",
+                                  soft_wrap=True, markup=False)
 
         async with asyncio.TaskGroup() as group:
             for i in todo:

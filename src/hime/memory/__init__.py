@@ -5,6 +5,7 @@ from hime.memory.contextual import (
     ContextualMemory,
     Hit,
     InvalidMemoryOperation,
+    MemoryStoreError,
     MemoryWriteError,
 )
 from hime.memory.embedders import HashingEmbedder, MiniLMEmbedder, OpenAIEmbedder, make_embedder
@@ -16,6 +17,7 @@ __all__ = [
     "HashingEmbedder",
     "Hit",
     "InvalidMemoryOperation",
+    "MemoryStoreError",
     "MemoryWriteError",
     "MiniLMEmbedder",
     "OpenAIEmbedder",

@@ -196,9 +196,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def chroma_cli() -> str:
+_LAUNCH = "import sys, chromadb_rust_bindings as b; b.cli(['chroma', *sys.argv[1:]])"
+
+
+def chroma_cli() -> list[str]:
+    """The `chroma` command. It is a Python script that imports chromadb (2.7-3.4 s on the
+    loaded 2-core machine) only to hand its argv to the Rust CLI; calling that directly takes
+    0.1 s. Falls back to the script if the pinned chromadb ever stops exposing it."""
+    try:
+        import chromadb_rust_bindings
+
+        if callable(getattr(chromadb_rust_bindings, "cli", None)):
+            return [sys.executable, "-c", _LAUNCH]
+    except ImportError:
+        pass
     exe = Path(sys.executable).with_name("chroma")
-    return str(exe) if exe.exists() else "chroma"
+    return [str(exe) if exe.exists() else "chroma"]
 
 
 def start_server(path: str | Path, *, host: str = "127.0.0.1", port: int | None = None,
@@ -214,7 +227,7 @@ def start_server(path: str | Path, *, host: str = "127.0.0.1", port: int | None 
     Path(path).mkdir(parents=True, exist_ok=True)
     _stop_stale_server(Path(path))
     out = open(log, "ab") if log else subprocess.DEVNULL  # noqa: SIM115 - handed to the child
-    proc = subprocess.Popen([chroma_cli(), "run", "--path", str(path), "--host", host, "--port", str(port)],
+    proc = subprocess.Popen([*chroma_cli(), "run", "--path", str(path), "--host", host, "--port", str(port)],
                             stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     (Path(path) / PIDFILE).write_text(json.dumps({"pid": proc.pid, "port": port}))
     deadline = time.monotonic() + timeout_s
@@ -256,10 +269,19 @@ def _stop_stale_server(path: Path) -> None:
     logger.warning("stopping an orphaned chroma server (pid %d) on %s", pid, path)
     os.kill(pid, signal.SIGTERM)
     deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and Path(f"/proc/{pid}").exists():
+    while time.monotonic() < deadline and _alive(pid):
         time.sleep(0.05)
-    if Path(f"/proc/{pid}").exists():
+    if _alive(pid):
         os.kill(pid, signal.SIGKILL)
+
+
+def _alive(pid: int) -> bool:
+    """Running, not a zombie (an exited child that its parent has not reaped yet)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[-1].split()[0] != "Z"
 
 
 def stop_server(proc: subprocess.Popen) -> None:

@@ -53,14 +53,19 @@ Backend = Literal["chroma", "ephemeral", "http", "server", "numpy"]
 ImageInput = str | Path | np.ndarray | None
 TERM_SPLIT = re.compile(r"[,;\n]+")
 
-__all__ = ["ApplyResult", "ContextualMemory", "Hit", "InvalidMemoryOperation", "MemoryWriteError", "present"]
+__all__ = ["ApplyResult", "ContextualMemory", "Hit", "InvalidMemoryOperation", "MemoryStoreError",
+           "MemoryWriteError", "present"]
 
 
 class InvalidMemoryOperation(HimeError, ValueError):
     """An operation the memory refuses (unknown or deleted id, bad image index, policy)."""
 
 
-class MemoryWriteError(HimeError):
+class MemoryStoreError(HimeError):
+    """The backend failed (a chroma server gone, a disk error); the memory's state is unchanged."""
+
+
+class MemoryWriteError(MemoryStoreError):
     """The store failed to write a batch; nothing of the batch was applied."""
 
 
@@ -301,9 +306,12 @@ class ContextualMemory:
                     return []
             self._ensure_tag_vectors()
             vecs = self.embedder.embed([tag_key(t) or t for t in terms])
-            text_hits = self.backend.search(
-                vecs, k, candidates=None if candidates is None else sorted(candidates),
-                exclude=self._dead.keys(), total=len(self._live))
+            try:
+                text_hits = self.backend.search(
+                    vecs, k, candidates=None if candidates is None else sorted(candidates),
+                    exclude=self._dead.keys(), total=len(self._live))
+            except Exception as exc:
+                raise MemoryStoreError(f"memory store ({self.backend.kind}) failed to search: {exc}") from exc
             best: dict[int, Hit] = {}
             for term, vec, texts in zip(terms, vecs, text_hits, strict=True):
                 for hit in self._term_hits(term, vec, texts, candidates, k):
@@ -356,10 +364,11 @@ class ContextualMemory:
         if not record.image:
             return None
         path = self.images.resolve(record.image)
-        if not path.exists():
-            logger.warning("memory record %d: keyframe %s is missing", record.id, record.image)
+        try:
+            return imglib.load(path)
+        except (OSError, ValueError) as exc:  # missing or unreadable: the record still has its text
+            logger.warning("memory record %d: keyframe %s unreadable: %s", record.id, record.image, exc)
             return None
-        return imglib.load(path)
 
     def present(self, record: MemoryRecord, modality: Modality) -> MemoryRecord:
         return present(record, modality)
@@ -394,11 +403,12 @@ class ContextualMemory:
         QUERY ops are neither: they are reads. Never touches the store."""
         valid: list[MemoryOperation] = []
         rejected: list[tuple[MemoryOperation, str]] = []
-        live = set(self._live)  # no lock: commits swap in new dicts, so this is a consistent snapshot
+        snap = self._live  # no lock: commits swap in new dicts, so this is a consistent snapshot
+        live = set(snap)
         for op in ops:
             if op.type == "QUERY":
                 continue
-            reason = self._reject_reason(op, live, n_images)
+            reason = self._reject_reason(op, live, snap, n_images)
             if reason:
                 rejected.append((op, reason))
                 continue
@@ -407,7 +417,8 @@ class ContextualMemory:
                 live.discard(op.id)  # type: ignore[arg-type]
         return valid, rejected
 
-    def _reject_reason(self, op: MemoryOperation, live: set[int], n_images: int) -> str | None:
+    def _reject_reason(self, op: MemoryOperation, live: set[int], snap: dict[int, MemoryRecord],
+                       n_images: int) -> str | None:
         if op.type not in ALLOWED_OPS[self.policy]:
             return f"{op.type} is not allowed by memory policy {self.policy!r}"
         if op.image_index is not None and not 1 <= op.image_index <= n_images:
@@ -421,8 +432,12 @@ class ContextualMemory:
         if op.id not in live:
             why = "was deleted" if op.id in self._dead or op.id < self._next_id else "does not exist"
             return f"record {op.id} {why}"
-        if op.type == "UPDATE" and not op.tags and op.text is None and op.image_index is None:
-            return "UPDATE changes nothing"
+        if op.type == "UPDATE":
+            if not op.tags and op.text is None and op.image_index is None:
+                return "UPDATE changes nothing"
+            current = snap[op.id]
+            if not clean_tags(op.tags or current.tags) and not (current.text if op.text is None else op.text).strip():
+                return f"UPDATE would leave record {op.id} with neither tags nor text"
         return None
 
     def apply(self, ops: Sequence[MemoryOperation], *, images: Sequence[np.ndarray], step: int,
@@ -432,7 +447,7 @@ class ContextualMemory:
         MemoryWriteError on failure, leaving memory unchanged in every case."""
         valid, rejected = self.validate(ops, n_images=len(images))
         if rejected:
-            raise InvalidMemoryOperation("; ".join(f"{op.type} {op.id or ''}: {why}".replace("  ", " ")
+            raise InvalidMemoryOperation("; ".join(f"{op.type}{'' if op.id is None else f' {op.id}'}: {why}"
                                                    for op, why in rejected))
         writes = []
         for op in valid:

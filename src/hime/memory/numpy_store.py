@@ -93,9 +93,14 @@ class NumpyBackend:
         assert self.log is not None
         data = (json.dumps(entry, separators=(",", ":")) + "\n").encode()
         with self.log.open("ab") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+            size = f.tell()
+            try:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            except BaseException:
+                f.truncate(size)  # a torn line would swallow the next batch appended after it
+                raise
 
     def _apply(self, rows: Sequence[tuple[MemoryRecord, bool, np.ndarray | None]]) -> None:
         new = [r.id for r, _, v in rows if r.id not in self._index]
@@ -125,16 +130,26 @@ class NumpyBackend:
 
     # -- reads -------------------------------------------------------------------------------
 
+    def _rows_of(self, ids: Sequence[int]) -> np.ndarray:
+        """Matrix rows of ids. Ids are allocated increasing and rows appended in first-write
+        order, so the id column is sorted and a binary search replaces 4k dict lookups."""
+        wanted = np.asarray(ids, dtype=np.int64)
+        col = self._ids[: self._n]
+        rows = np.searchsorted(col, wanted)
+        if rows.size and (rows.max() >= self._n or not np.array_equal(col[rows], wanted)):
+            rows = np.fromiter((self._index[i] for i in ids), dtype=np.int64, count=len(ids))
+        return rows
+
     def search(self, vectors: np.ndarray, n: int, *, candidates: Sequence[int] | None,
                exclude: AbstractSet[int], total: int) -> list[list[tuple[int, float]]]:
         vecs = np.asarray(vectors, dtype=np.float32)
         if candidates is not None:
-            rows = np.fromiter((self._index[i] for i in candidates), dtype=np.int64, count=len(candidates))
-            sims, ids, count = vecs @ self._mat[rows].T, self._ids[rows], rows.size
+            rows = self._rows_of(candidates)
+            sims, ids, count = _dot(self._mat[rows], vecs), self._ids[rows], rows.size
         else:
             live = self._live[: self._n]
             count = int(live.sum())
-            sims, ids = vecs @ self._mat[: self._n].T, self._ids[: self._n]
+            sims, ids = _dot(self._mat[: self._n], vecs), self._ids[: self._n]
             if count < self._n:
                 sims[:, ~live] = -np.inf
         m = min(n, count)
@@ -146,6 +161,16 @@ class NumpyBackend:
             top = top[np.argsort(-s[top], kind="stable")]
             out.append([(int(ids[j]), float(s[j])) for j in top])
         return out
+
+
+def _dot(mat: np.ndarray, vecs: np.ndarray) -> np.ndarray:
+    """Similarities (queries x rows) with numpy's own single-threaded loop, not BLAS.
+
+    Measured on the shared 2-core machine: a BLAS matmul over 10k rows took 0.1 ms when idle
+    and 13-23 ms under load (OpenBLAS threads fighting the other processes, and the control
+    loop's core), while einsum stays at 0.6 ms (10k) / 7 ms (100k) either way.
+    """
+    return np.einsum("ij,kj->ki", mat, vecs, optimize=False)
 
 
 def _encode(v: np.ndarray) -> str:

@@ -237,7 +237,7 @@ class ChunkScheduler:
             return req.available_at <= self._tick
         return req.future.done()
 
-    async def _start(self, obs: Observation, task: str) -> None:
+    async def _start(self, obs: Observation, task: str, *, deliver: bool = True) -> _Request:
         loop = asyncio.get_running_loop()
         future = loop.run_in_executor(self._pool, self._infer, obs, task)
         req = _Request(future, task, obs.step, self._tick, self._tick + self.sim_latency_steps)
@@ -245,22 +245,17 @@ class ChunkScheduler:
         if self.simulated:
             # No overlap on the virtual clock: compute now (time stands still), deliver later.
             await asyncio.wait({future})  # a failure surfaces in _collect, as on the wall clock
-            if self._ready(req):
+            if deliver and self._ready(req):
                 await self._collect(req, waited_s=0.0)
+        return req
 
     async def _wait_for_chunk(self, obs: Observation, task: str) -> None:
         """The queue is empty: wait for the in-flight chunk, starting one if there is none."""
         cold = self._boundary is None
-        if self._inflight is None:
-            await self._start(obs, task)
-            if self._queue:  # simulated with no modelled latency: no virtual time was waited
-                self._cold_starts += cold
-                return
-        req = self._inflight
-        assert req is not None
+        req = self._inflight or await self._start(obs, task, deliver=False)
         t0 = time.perf_counter()
         if self.simulated:
-            waited = (req.available_at - self._tick) / self.control_hz
+            waited = max(0, req.available_at - self._tick) / self.control_hz
             if self.clock is not None and waited > 0:
                 await self.clock.charge(waited)
         else:
@@ -268,7 +263,7 @@ class ChunkScheduler:
             waited = time.perf_counter() - t0
         if cold:
             self._cold_starts += 1
-        else:
+        elif waited > 0 or not self.simulated:  # simulated with no modelled latency: nothing waited
             self._stalls += 1
             self._stall_s += waited
         await self._collect(req, waited_s=waited, cold=cold, must=True)

@@ -212,6 +212,10 @@ class Servo:
     raw: float = 2048.0
     """Shaft position in pulses without Homing Offset (Present Position = raw + offset)."""
     hard_stops: tuple[float, float] | None = None
+    temperature: int = 30
+    """°C; the "overheat" fault overrides it with Temperature Limit + 3."""
+    voltage: int = 120
+    """Input voltage in 0.1 V; the "low_voltage" fault overrides it with Min Voltage Limit - 5."""
     faults: set[str] = field(default_factory=set)
     table: bytearray = field(default_factory=lambda: bytearray(TABLE_SIZE))
     items: dict[str, Item] = field(init=False)
@@ -297,8 +301,8 @@ class Servo:
 
     def _check_health(self) -> None:
         """Injected environment faults become Hardware Error bits; Shutdown ones drop torque."""
-        temp = self.get("temperature_limit") + 3 if "overheat" in self.faults else 30
-        volts = self.get("min_voltage_limit") - 5 if "low_voltage" in self.faults else 120
+        temp = self.get("temperature_limit") + 3 if "overheat" in self.faults else self.temperature
+        volts = self.get("min_voltage_limit") - 5 if "low_voltage" in self.faults else self.voltage
         self.set("present_temperature", max(temp, 0))
         self.set("present_input_voltage", max(volts, 0))
         bits = self.get("hardware_error_status")
@@ -588,6 +592,15 @@ class DxlEmulator:
                 if dxl_id is None or s.dxl_id == dxl_id:
                     s.faults.clear()
 
+    def wait_packets(self, count: int, timeout_s: float = 1.0) -> bool:
+        """Wait until `count` packets have been executed: a write has no reply to wait for."""
+        deadline = time.monotonic() + timeout_s
+        while self.packets_in < count:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.0002)
+        return True
+
     def servo(self, dxl_id: int) -> Servo:
         return self.chain.servos[dxl_id]
 
@@ -641,10 +654,10 @@ class DxlEmulator:
                 del buf[0]  # no reply to a corrupted packet; resync on the next header
                 continue
             del buf[: 7 + length]
-            self.packets_in += 1
             self._sync_baud()
             body = unstuff(pkt[7:-2])
             replies = self.chain.dispatch(pkt[4], body[0], body[1:])
+            self.packets_in += 1
             if self.wire_time:
                 nbytes = len(pkt) + sum(len(r) for r in replies)
                 time.sleep(nbytes * 10 / self.chain.baudrate)
@@ -708,10 +721,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     chain = build_chain(TABLES[args.model], configured=not args.factory, pose=args.pose)
     emu = DxlEmulator(chain, wire_time=args.wire_time, reply_delay_s=args.reply_delay_ms / 1000)
-    emu.start()
-    print(emu.port, flush=True)
-    print(f"{args.model}: IDs {sorted(chain.servos)} at 1 Mbps; Ctrl-C to stop", file=sys.stderr, flush=True)
     try:
+        emu.start()
+        print(emu.port, flush=True)
+        print(f"{args.model}: IDs {sorted(chain.servos)} at 1 Mbps; Ctrl-C to stop", file=sys.stderr, flush=True)
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import termios
 import threading
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
 
@@ -183,6 +183,8 @@ class DxlBus:
                 self.stats.corrupt += 1
             if comm not in (sdk.COMM_RX_TIMEOUT, sdk.COMM_RX_CORRUPT, sdk.COMM_PORT_BUSY):
                 break
+            log.warning("%s on %s: %s after %.1f ms (try %d of %d)", what, port.port_name,
+                        self._ph.getTxRxResult(comm), port.getTimeSinceStart(), attempt + 1, self.config.retries + 1)
         if comm != sdk.COMM_SUCCESS:
             self.stats.timeouts += 1
             who = self.who(self._culprit) if self._culprit is not None else ", ".join(self.who(i) for i in ids)
@@ -292,7 +294,3 @@ class DxlBus:
             return None, group.txPacket(), 0
 
         self._transact(f"sync write at {addr}", list(values), once)
-
-    def write_each(self, items: Iterable[tuple[int, int, int, int]]) -> None:
-        """Several unicast writes (id, addr, size, value) in one trip to the port thread."""
-        self.run(lambda: [self.write(*it) for it in items])

@@ -76,12 +76,59 @@ def clamp(q: np.ndarray) -> np.ndarray:
     return np.clip(np.asarray(q, dtype=float), JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1])
 
 
+def _skew(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+_W = SLIST[:3].T.copy()
+_V = SLIST[3:].T.copy()
+_WX = [_skew(w) for w in _W]
+_WX2 = [wx @ wx for wx in _WX]
+
+
+def _exp(i: int, theta: float) -> np.ndarray:
+    """exp([S_i] theta) for revolute joint i (unit axis), by Rodrigues (mr.MatrixExp6, 10x faster)."""
+    s, c = math.sin(theta), math.cos(theta)
+    t = np.eye(4)
+    t[:3, :3] += s * _WX[i] + (1.0 - c) * _WX2[i]
+    t[:3, 3] = (theta * np.eye(3) + (1.0 - c) * _WX[i] + (theta - s) * _WX2[i]) @ _V[i]
+    return t
+
+
+def _fk_chain(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """End-effector pose and the space Jacobian (6x6, rows [w; v]) at q."""
+    t = np.eye(4)
+    js = np.empty((6, 6))
+    for i in range(6):
+        r, p = t[:3, :3], t[:3, 3]
+        w = r @ _W[i]
+        js[:3, i] = w
+        js[3:, i] = np.cross(p, w) + r @ _V[i]
+        t = t @ _exp(i, float(q[i]))
+    return t @ M_HOME, js
+
+
 def fk(q: np.ndarray) -> np.ndarray:
-    """4x4 pose of `ee_gripper_link` in the base frame."""
+    """4x4 pose of `ee_gripper_link` in the base frame (equals mr.FKinSpace(M_HOME, SLIST, q))."""
     q = np.asarray(q, dtype=float)
     if q.shape != (6,):
         raise ValueError(f"fk needs 6 joint angles, got shape {q.shape}")
-    return mr.FKinSpace(M_HOME, SLIST, q)
+    return _fk_chain(q)[0]
+
+
+def _rot_log(r: np.ndarray) -> np.ndarray:
+    """Axis * angle of a rotation matrix (robust near 0 and pi)."""
+    cos = max(-1.0, min(1.0, (np.trace(r) - 1.0) / 2.0))
+    ang = math.acos(cos)
+    if ang < 1e-9:
+        return np.zeros(3)
+    if math.pi - ang < 1e-6:
+        d = np.diag(r)
+        i = int(np.argmax(d))
+        axis = r[:, i] + np.eye(3)[i]
+        return axis / np.linalg.norm(axis) * ang
+    vec = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return vec * (ang / (2.0 * math.sin(ang)))
 
 
 def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
@@ -124,15 +171,25 @@ def pose_error(t_a: np.ndarray, t_b: np.ndarray) -> tuple[float, float]:
     return dp, ang
 
 
-def _solve(target: np.ndarray, q0: np.ndarray, max_iter: int, damping: float) -> np.ndarray:
+def _solve(target: np.ndarray, q0: np.ndarray, max_iter: int, damping: float,
+           pos_tol: float, rot_tol: float) -> np.ndarray:
+    """Damped least squares on the geometric Jacobian of the tip point, limits clamped per step."""
     q = clamp(q0)
-    for _ in range(max_iter):
-        t = fk(q)
-        vb = mr.se3ToVec(mr.MatrixLog6(mr.TransInv(t) @ target))
-        if np.linalg.norm(vb[3:]) < 1e-6 and np.linalg.norm(vb[:3]) < 1e-6:
+    pt, rt = target[:3, 3], target[:3, :3]
+    eye = np.eye(6) * damping**2
+    history: list[float] = []
+    for it in range(max_iter):
+        t, js = _fk_chain(q)
+        p = t[:3, 3]
+        err = np.concatenate([pt - p, _rot_log(rt @ t[:3, :3].T)])
+        if np.linalg.norm(err[:3]) < 0.1 * pos_tol and np.linalg.norm(err[3:]) < 0.1 * rot_tol:
             break
-        jb = mr.JacobianBody(BLIST, q)
-        dq = jb.T @ np.linalg.solve(jb @ jb.T + damping**2 * np.eye(6), vb)
+        history.append(float(np.linalg.norm(err[:3]) + 0.1 * np.linalg.norm(err[3:])))
+        if it >= 12 and history[-1] > 0.97 * history[-11]:
+            break  # stalled (at a limit or out of reach): another seed may do better
+        w, v = js[:3], js[3:]
+        jac = np.vstack([v + np.cross(w.T, p).T, w])  # tip velocity v_i + w_i x p
+        dq = jac.T @ np.linalg.solve(jac @ jac.T + eye, err)
         step = float(np.max(np.abs(dq)))
         if step > 0.3:
             dq *= 0.3 / step
@@ -146,7 +203,7 @@ def ik(
     *,
     pos_tol: float = 1e-3,
     rot_tol: float = 1e-2,
-    max_iter: int = 100,
+    max_iter: int = 60,
 ) -> np.ndarray:
     """Joint angles (within limits) that put `ee_gripper_link` at the 4x4 `target`.
 
@@ -165,7 +222,7 @@ def ik(
     ]
     best: tuple[float, np.ndarray] | None = None
     for seed in seeds:
-        q = _solve(target, seed, max_iter, damping=0.01)
+        q = _solve(target, seed, max_iter, 0.01, pos_tol, rot_tol)
         dp, dr = pose_error(fk(q), target)
         if dp <= pos_tol and dr <= rot_tol:
             return q
@@ -190,6 +247,24 @@ def ee_delta_to_joints(q: np.ndarray, dxyz: np.ndarray, drpy: np.ndarray) -> np.
     t = fk(q)
     target = pose(t[:3, 3] + np.asarray(dxyz, dtype=float), rpy_to_matrix(drpy) @ t[:3, :3])
     return ik(target, q)
+
+
+SHOULDER_Z = 0.11065
+WRIST_REACH = math.hypot(0.04975, 0.25) + 0.25
+"""Shoulder joint to wrist_angle joint at full stretch (upper arm + forearm), m."""
+WRIST_TO_TCP = 0.065 + 0.093575
+
+
+def topdown_max_height(radius: float, margin: float = 0.012) -> float:
+    """Highest fingertip z for a straight-down gripper at a horizontal distance from the waist axis.
+
+    Pointing down puts the wrist joint `WRIST_TO_TCP` above the fingertip, and the wrist joint
+    can be at most `WRIST_REACH` (less a margin that keeps IK well conditioned) from the shoulder.
+    """
+    reach = WRIST_REACH - margin
+    if radius >= reach:
+        return -math.inf
+    return SHOULDER_Z - WRIST_TO_TCP + math.sqrt(reach**2 - radius**2)
 
 
 def reachable(xyz: np.ndarray, yaw: float | None = None, q_init: np.ndarray | None = None) -> bool:

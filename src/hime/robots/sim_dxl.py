@@ -79,7 +79,12 @@ class SimDxlRobot:
 
     def act(self, action: np.ndarray) -> None:
         arm = self._need()
+        assert self.emulator is not None
+        before = self.emulator.packets_in
         arm.command(action)
+        # the servos must have the new goals before their period of motion starts
+        if not self.emulator.wait_packets(before + 1):
+            log.warning("emulator did not execute the goal write within 1 s")
         self.clock.advance(self.period)
         self._state = arm.read_state()
         self.world.act(self._state.vector)

@@ -1,6 +1,10 @@
 """The MuJoCo tabletop: scene, world (a `Robot`), tasks, scripted skills, oracle and harness.
 
-Importing this package sets `MUJOCO_GL=egl` unless the user chose a backend (see `_gl`).
+Importing the package only sets `MUJOCO_GL=egl` unless the user chose a backend (MuJoCo reads it
+once, at its own import); mujoco itself is imported by the modules that need it, so the
+catalog, tasks and the stand-in VLM's perception load without it.
 """
 
-from hime.sim import _gl as _gl  # noqa: F401  (sets MUJOCO_GL before any mujoco import)
+import os as _os
+
+_os.environ.setdefault("MUJOCO_GL", "egl")

@@ -9,20 +9,29 @@ context class to OSMesa and retries, and raises one clear RuntimeError when neit
 from __future__ import annotations
 
 import os
+import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import mujoco  # noqa: E402
+import mujoco
 
 
 def _use_osmesa() -> None:
+    """Switch the classic renderer to OSMesa after EGL failed in this process.
+
+    PyOpenGL binds its platform (EGL) when first imported, so its modules are dropped and
+    re-imported under PYOPENGL_PLATFORM=osmesa before mujoco's OSMesa context is loaded.
+    """
+    import importlib
+
     from mujoco.rendering.classic import gl_context
 
     os.environ["MUJOCO_GL"] = "osmesa"
     os.environ["PYOPENGL_PLATFORM"] = "osmesa"
-    from mujoco.osmesa import GLContext
-
-    gl_context.GLContext = GLContext  # type: ignore[attr-defined]
+    for name in [m for m in sys.modules if m == "OpenGL" or m.startswith(("OpenGL.", "mujoco.osmesa", "mujoco.egl"))]:
+        del sys.modules[name]
+    osmesa = importlib.import_module("mujoco.osmesa")
+    gl_context.GLContext = osmesa.GLContext  # type: ignore[attr-defined]
 
 
 def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:

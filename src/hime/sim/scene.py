@@ -36,6 +36,8 @@ BOWL_INNER_R = 0.062
 BOWL_HEIGHT = 0.10
 PLATE_R = 0.06
 CARD_HALF = (0.05, 0.06)
+CARD_LIP = 0.06
+"""Height of the recipe stand's front lip (hides the icons from the front camera)."""
 SPOT_HALF = 0.028
 FLOOR_Z = 0.002
 """Top of a container's floor above the table."""
@@ -51,7 +53,7 @@ class ObjectPlacement(BaseModel):
     """Instance id: the kind's name, or "kind#k" when a task uses several copies."""
     kind: str
     xyz: tuple[float, float, float] | None = None
-    """Resting centre on the table; None parks the object off stage (a spare)."""
+    """Where it starts: x, y; z is recomputed so it rests on what lies there. None parks it off stage."""
     yaw: float = 0.0
 
 
@@ -100,7 +102,7 @@ def slots(place: str) -> list[tuple[float, float]]:
         r = 0.038
         return [(0.0, 0.0)] + [(r * math.cos(a), r * math.sin(a)) for a in (k * math.pi / 3 for k in range(6))]
     if kind == "plate":
-        d = 0.022
+        d = 0.025
         return [(-d, -d), (d, d), (-d, d), (d, -d), (0.0, 0.0)]
     return [(0.0, 0.0), (0.03, 0.0), (-0.03, 0.0), (0.0, 0.03), (0.0, -0.03)]
 
@@ -124,6 +126,19 @@ def footprint(place: str) -> float:
         "card": CARD_HALF[0],
         "spot": SPOT_HALF + 0.012,
     }[kind]
+
+
+def surface_z(xy: tuple[float, ...], places: list[str]) -> float:
+    """Height of whatever an object at `xy` would rest on (a container's floor, a plate, the table)."""
+    for place in places:
+        p = catalog.PLACES[place]
+        if p.kind not in ("box", "bowl", "plate"):
+            continue
+        dx, dy = xy[0] - p.xyz[0], xy[1] - p.xyz[1]
+        inside = max(abs(dx), abs(dy)) <= footprint(place) if p.kind == "box" else math.hypot(dx, dy) <= footprint(place)
+        if inside:
+            return floor_z(place)
+    return 0.0
 
 
 def rgba(rgb: tuple[int, int, int], a: float = 1.0) -> str:
@@ -168,9 +183,9 @@ def _bowl_place(x: _Xml, place: str) -> None:
     cx, cy, _ = p.xyz
     n = place.replace(" ", "_")
     segs, t, h = 20, 0.006, BOWL_HEIGHT
-    inner_rgb = tuple(int(c * 0.55) for c in p.rgb)
+    inner_rgb = (int(p.rgb[0] * 0.55), int(p.rgb[1] * 0.55), int(p.rgb[2] * 0.55))
     x.add(f'<geom name="{n}_floor" type="cylinder" pos="{_f(cx, cy, FLOOR_Z / 2)}" '
-          f'size="{_f(BOWL_INNER_R + t, FLOOR_Z / 2)}" rgba="{rgba(inner_rgb)}"/>')  # type: ignore[arg-type]
+          f'size="{_f(BOWL_INNER_R + t, FLOOR_Z / 2)}" rgba="{rgba(inner_rgb)}"/>')
     half_len = (BOWL_INNER_R + t) * math.tan(math.pi / segs) + 0.001
     for k in range(segs):
         a = 2 * math.pi * k / segs
@@ -184,14 +199,21 @@ def _flat_place(x: _Xml, place: str, recipe: dict[str, int] | None) -> None:
     cx, cy, _ = p.xyz
     n = place.replace(" ", "_")
     if p.kind == "plate":
+        # Seen as a disc; collides as a thin square (box contacts are analytic and cheap).
         x.add(f'<geom name="{n}" type="cylinder" pos="{_f(cx, cy, 0.003)}" size="{_f(PLATE_R, 0.003)}" '
-              f'rgba="{rgba(p.rgb)}"/>')
+              f'rgba="{rgba(p.rgb)}" contype="0" conaffinity="0"/>')
+        x.add(f'<geom name="{n}_collider" type="box" pos="{_f(cx, cy, 0.003)}" size="{_f(PLATE_R, PLATE_R, 0.003)}" '
+              f'group="3" rgba="1 1 1 0"/>')
     elif p.kind == "spot":
         if place == "table":
             return
         x.box(n, (cx, cy, 0.0006), (SPOT_HALF, SPOT_HALF, 0.0006), p.rgb, collide=False)
     elif p.kind == "card":
         x.box(n, (cx, cy, 0.001), (*CARD_HALF, 0.001), p.rgb)
+        # A recipe stand's raised front lip, card-white: the front camera sees a blank white
+        # panel where the card stands (not the icons, and no box-brown that reads as a box).
+        x.box(f"{n}_lip", (cx + CARD_HALF[0] + 0.004, cy, CARD_LIP / 2), (0.004, CARD_HALF[1] + 0.004, CARD_LIP / 2),
+              p.rgb)
         for row, (ing, count) in enumerate((recipe or {}).items()):
             for k in range(count):
                 px = cx + 0.03 - 0.03 * row
@@ -203,7 +225,10 @@ def _flat_place(x: _Xml, place: str, recipe: dict[str, int] | None) -> None:
 def object_geom(kind: str) -> str:
     o = catalog.OBJECTS[kind]
     c = rgba(o.rgb)
-    common = f'rgba="{c}" mass="{OBJECT_MASS}" friction="1.0 0.01 0.001" condim="4"'
+    # Rolling friction (condim 6) only for what rolls (balls, lying capsules): each contact
+    # dimension is a solver row, and 12 ingredients on plates are most of the physics cost.
+    condim = 6 if o.shape in ("sphere", "capsule") else 3
+    common = f'rgba="{c}" mass="{OBJECT_MASS}" friction="1.0 0.01 0.004" condim="{condim}"'
     if o.shape == "box":
         return f'<geom type="box" size="{_f(*o.size)}" {common}/>'
     if o.shape == "sphere":
@@ -288,7 +313,7 @@ def build_mjcf(layout: SceneLayout) -> str:
             pos = (-1.0 + 0.1 * park_k, 0.0, PARK_Z + 0.05)
             park_k += 1
         else:
-            pos = o.xyz
+            pos = (o.xyz[0], o.xyz[1], surface_z(o.xyz[:2], layout.places) + rest_height(o.kind) + 0.001)
         bn = body_name(o.id)
         bodies.append(f'<body name="{bn}" pos="{_f(*pos)}" euler="0 0 {o.yaw:.4g}"><freejoint name="{bn}_free"/>'
                       f"{object_geom(o.kind)}</body>")
@@ -301,7 +326,9 @@ def build_mjcf(layout: SceneLayout) -> str:
     )
     return f"""<mujoco model="hime_wx250s">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <option timestep="0.005" integrator="implicitfast" cone="elliptic" impratio="10">
+    <flag sleep="enable"/>
+  </option>
   <visual>
     <quality shadowsize="0" offsamples="0"/>
     <global offwidth="{catalog.CAMERA_SIZE}" offheight="{catalog.CAMERA_SIZE}"/>

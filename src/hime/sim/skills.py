@@ -3,8 +3,8 @@
 Two halves, both pure: `parse_subtask` reads the plan grammar (tolerant of case, articles,
 "into"/"onto", a trailing "(note)"), and `plan` turns a parsed skill into a (T, 7) trajectory of
 joint targets + gripper opening, from top-down IK keyframes and smooth joint interpolation.
-Durations are sized like the paper's episodes at 10 Hz (inspect ~120 steps, pick-and-place
-~190, reset ~60) so an oracle-driven episode lands near the paper's step counts.
+Durations are sized like the paper's episodes at 10 Hz (inspect ~140 steps, pick-and-place
+~170-225, reset ~55-70) so an oracle-driven episode lands near the paper's step counts.
 
 Skills see the world only through `SkillView`: where objects are and what lies in a place, as
 a policy looking at the table would; never a task's hidden facts. A subtask naming an object
@@ -25,7 +25,7 @@ from hime.robots import kinematics
 from hime.robots.kinematics import IKError
 from hime.sim import catalog, scene
 
-SAFE_Z = 0.20
+SAFE_Z = 0.16
 """Fingertip height for moving between places: above every wall with an object hanging below."""
 INSPECT_ABOVE = 0.065
 """Fingertip height above a place's floor while inspecting (the wrist camera ~12 cm above it)."""
@@ -77,15 +77,12 @@ def normalize(text: str) -> str:
 
 
 def _resolve(name: str, vocabulary: list[str]) -> str | None:
-    """Exact name, else the only vocabulary entry containing it or contained in it."""
+    """Exact name, else the only vocabulary entry that contains it as whole words ("recipe")."""
     name = name.strip()
     if name in vocabulary:
         return name
-    hits = [v for v in vocabulary if name in v or v in name]
-    if len(hits) == 1:
-        return hits[0]
-    exact_words = [v for v in hits if v.split() == name.split()[-len(v.split()):]]
-    return exact_words[0] if len(exact_words) == 1 else None
+    hits = [v for v in vocabulary if re.search(rf"\b{re.escape(name)}\b", v)]
+    return hits[0] if len(hits) == 1 else None
 
 
 def parse_subtask(text: str) -> Skill | None:
@@ -191,16 +188,25 @@ class _Builder:
         return np.vstack(self.rows)
 
 
-def _travel_steps(a: np.ndarray, b: np.ndarray, lo: int, hi: int, speed: float = 0.007) -> int:
-    """Steps for a move at ~7 mm per 0.1 s step (a careful VLA's pace), within [lo, hi]."""
+def _travel_steps(a: np.ndarray, b: np.ndarray, lo: int, hi: int, speed: float = 0.006) -> int:
+    """Steps for a move at ~6 mm per 0.1 s step (a careful VLA's pace), within [lo, hi]."""
     return int(min(max(np.linalg.norm(np.asarray(b) - np.asarray(a)) / speed, lo), hi))
+
+
+def travel_z(xy: np.ndarray) -> float:
+    """SAFE_Z, or lower where the arm cannot reach that high pointing down (far places)."""
+    return min(SAFE_Z, kinematics.topdown_max_height(math.hypot(float(xy[0]), float(xy[1]))))
+
+
+def _above(xy: np.ndarray) -> np.ndarray:
+    return np.array([xy[0], xy[1], travel_z(xy)])
 
 
 def _rise(b: _Builder) -> np.ndarray:
     """Lift straight up to the travel height first (never drag through a wall)."""
     p = kinematics.fk(b.q)[:3, 3]
-    if p[2] < SAFE_Z - 0.02:
-        b.to_xyz(np.array([p[0], p[1], SAFE_Z]), 15)
+    if p[2] < travel_z(p) - 0.02:
+        b.to_xyz(_above(p), 15)
     return kinematics.fk(b.q)[:3, 3]
 
 
@@ -230,10 +236,10 @@ def _plan_inspect(skill: Inspect, q: np.ndarray, opening: float, view: SkillView
     pl = catalog.PLACES[skill.place]
     b = _Builder(q, opening)
     p = _rise(b)
-    above = np.array([pl.xyz[0], pl.xyz[1], SAFE_Z])
-    b.to_xyz(above, _travel_steps(p, above, 30, 50), 1.0)
-    b.to_xyz(np.array([pl.xyz[0], pl.xyz[1], scene.floor_z(skill.place) + INSPECT_ABOVE]), 25)
-    b.hold(45)
+    above = _above(np.array(pl.xyz))
+    b.to_xyz(above, _travel_steps(p, above, 40, 60, speed=0.005), 1.0)
+    b.to_xyz(np.array([pl.xyz[0], pl.xyz[1], scene.floor_z(skill.place) + INSPECT_ABOVE]), 35)
+    b.hold(60)
     return Trajectory(b.done())
 
 
@@ -251,13 +257,13 @@ def _plan_pick(skill: PickPlace, q: np.ndarray, opening: float, view: SkillView)
     open_to = 0.7 if catalog.PLACES[src].kind in ("box", "bowl") else 1.0
     b = _Builder(q, opening)
     p = _rise(b)
-    above = np.array([at[0], at[1], SAFE_Z])
+    above = _above(at)
     b.to_xyz(above, _travel_steps(p, above, 25, 45), open_to)
     b.to_xyz(at, 22)
     b.grip(0.0, 10)
     check = b.length
     b.to_xyz(above, 25)
-    dst_above = np.array([drop[0], drop[1], SAFE_Z])
+    dst_above = _above(drop)
     b.to_xyz(dst_above, _travel_steps(above, dst_above, 30, 50))
     b.to_xyz(drop, 22)
     b.grip(1.0, 8)
@@ -273,7 +279,3 @@ def describe(skill: Skill) -> str:
     if isinstance(skill, Inspect):
         return f"inspect {skill.place}"
     return f"pick up {skill.obj} from {skill.src} and place it to {skill.dst}"
-
-
-def angle_diff(a: float, b: float) -> float:
-    return (a - b + math.pi) % (2 * math.pi) - math.pi

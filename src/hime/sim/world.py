@@ -51,7 +51,7 @@ class SimWorld:
         grasp_failure_rate: float = 0.0,
         render: bool = True,
         control_period: float = 0.1,
-        timestep: float = 0.002,
+        timestep: float = 0.005,
     ) -> None:
         if not 0.0 <= grasp_failure_rate <= 1.0:
             raise ValueError(f"grasp_failure_rate must be in [0, 1], got {grasp_failure_rate}")
@@ -63,6 +63,7 @@ class SimWorld:
         self._n_sub = max(1, round(control_period / timestep))
         self._rng = np.random.default_rng(seed)
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="hime-mujoco")
+        self._closed = False
         self._worker_ident: int | None = None
         self._model: mujoco.MjModel | None = None
         self._data: mujoco.MjData | None = None
@@ -72,12 +73,18 @@ class SimWorld:
         self._last_opening = 1.0
         self._held: str | None = None
         self._closed_on_nothing = False
+        self.last_release: tuple[str, int] | None = None
+        """(object id, control step) of the latest release by the gripper."""
         self.grasp_attempts = 0
         self.grasp_failures = 0
         self._inspect_count: dict[str, int] = {}
         self._inspected: dict[str, int] = {}
         self._ever_in: set[tuple[str, str]] = set()
         self._ids = [o.id for o in layout.objects]
+        kinds = ("box", "bowl", "plate", "card", "spot")
+        self._place_order = sorted((n for n in layout.places if n != "table"),
+                                   key=lambda n: kinds.index(catalog.PLACES[n].kind))
+        """Containers before flat places, so an object in a box on a spot's mark is in the box."""
 
     # ----------------------------------------------------------------------------------------
     # the worker thread
@@ -85,6 +92,8 @@ class SimWorld:
     def _call(self, fn: Callable[[], T]) -> T:
         if threading.get_ident() == self._worker_ident:
             return fn()
+        if self._closed:
+            raise RobotError("SimWorld is disconnected")
         return self._pool.submit(fn).result()
 
     def _mark_worker(self) -> None:
@@ -115,7 +124,6 @@ class SimWorld:
         data = mujoco.MjData(model)
         self._model, self._data = model, data
         self._arm_qadr = [model.jnt_qposadr[model.joint(j).id] for j in scene.ARM_JOINTS]
-        self._arm_dadr = [model.jnt_dofadr[model.joint(j).id] for j in scene.ARM_JOINTS]
         self._finger_qadr = model.jnt_qposadr[model.joint("left_finger").id]
         self._rfinger_qadr = model.jnt_qposadr[model.joint("right_finger").id]
         self._tcp = model.site("tcp").id
@@ -127,6 +135,7 @@ class SimWorld:
         self._free_dadr = {oid: model.jnt_dofadr[model.body_jntadr[b]] for oid, b in self._bodies.items()}
         self._set_arm(kinematics.HOME_Q, 1.0)
         mujoco.mj_step(model, data, nstep=max(1, round(0.5 / self._timestep)))
+        data.time = 0.0  # the episode's clock starts once the table has settled
         self._record_places()
         if self.render_enabled:
             self._renderer = _gl.make_renderer(model, catalog.CAMERA_SIZE, catalog.CAMERA_SIZE)
@@ -168,12 +177,22 @@ class SimWorld:
             self._renderer.enable_segmentation_rendering()
             try:
                 self._renderer.update_scene(data, camera)
-                out = self._renderer.render()[:, :, 0].astype(np.int32).copy()
+                seg = self._renderer.render()
+                out = np.where(seg[:, :, 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[:, :, 0], -1).astype(np.int32)
             finally:
                 self._renderer.disable_segmentation_rendering()
             return out
 
         return self._call(seg)
+
+    def geom_names(self) -> list[str]:
+        """Every geom's name by id ("" when unnamed), to read segmentation renders."""
+
+        def names() -> list[str]:
+            model, _ = self._need()
+            return [model.geom(g).name for g in range(model.ngeom)]
+
+        return self._call(names)
 
     def body_geoms(self, obj_id: str) -> list[int]:
         def geoms() -> list[int]:
@@ -253,19 +272,23 @@ class SimWorld:
                 self._renderer = None
             self._model = self._data = None
 
+        if self._closed:
+            return
         try:
             self._call(close)
         finally:
+            self._closed = True
             self._pool.shutdown(wait=True)
 
     # ----------------------------------------------------------------------------------------
     # grasping
 
     def _grasp_logic(self, opening: float) -> None:
-        model, data = self._need()
+        _, data = self._need()
         if opening > 0.5:
             if self._held is not None:
                 data.eq_active[self._welds[self._held]] = 0
+                self.last_release = (self._held, self.step)
                 self._held = None
             self._closed_on_nothing = False
         elif self._last_opening > 0.5 and self._held is None and not self._closed_on_nothing:
@@ -348,11 +371,7 @@ class SimWorld:
 
     def _place_of_xyz(self, p: np.ndarray) -> str | None:
         """The layout place whose volume holds a point (containers first, then flat places)."""
-        order = sorted(self.layout.places, key=lambda n: ("box", "bowl", "plate", "card", "spot").index(
-            catalog.PLACES[n].kind) + (10 if n == "table" else 0))
-        for name in order:
-            if name == "table":
-                continue
+        for name in self._place_order:
             pl = catalog.PLACES[name]
             dx, dy = p[0] - pl.xyz[0], p[1] - pl.xyz[1]
             r = scene.footprint(name)
@@ -403,7 +422,7 @@ class SimWorld:
                 t = (fz - cam_p[2]) / axis[2]
                 hit = cam_p + t * axis
                 dist = max(abs(hit[0] - pl.xyz[0]), abs(hit[1] - pl.xyz[1]))
-                ok = dist <= 0.8 * scene.footprint(name) and 0.05 <= cam_p[2] - fz <= 0.32
+                ok = dist <= 0.8 * scene.footprint(name) and 0.05 <= cam_p[2] - fz <= 0.25
             self._inspect_count[name] = self._inspect_count.get(name, 0) + 1 if ok else 0
             if self._inspect_count[name] >= INSPECT_HOLD_STEPS and name not in self._inspected:
                 self._inspected[name] = self.step
@@ -442,37 +461,29 @@ class SimWorld:
         if place not in self.layout.places:
             raise KeyError(f"place {place!r} is not in this scene; it has {self.layout.places}")
         xy = self.free_slot(place, exclude=obj_id)
-
-        def move() -> None:
-            model, data = self._need()
-            if self._held == obj_id:
-                data.eq_active[self._welds[obj_id]] = 0
-                self._held = None
-            qa, da = self._free_qadr[obj_id], self._free_dadr[obj_id]
-            z = scene.floor_z(place) + scene.rest_height(scene.kind_of(obj_id)) + 0.003
-            data.qpos[qa: qa + 3] = [xy[0], xy[1], z]
-            data.qpos[qa + 3: qa + 7] = [1.0, 0.0, 0.0, 0.0]
-            data.qvel[da: da + 6] = 0.0
-            mujoco.mj_forward(model, data)
-            mujoco.mj_step(model, data, nstep=50)
-            self._record_places()
-
-        self._call(move)
+        z = scene.floor_z(place) + scene.rest_height(scene.kind_of(obj_id)) + 0.003
+        self._call(lambda: self._teleport(obj_id, (float(xy[0]), float(xy[1]), z), settle=True))
 
     def remove(self, obj_id: str) -> None:
         """Take an object off the table (back to the hidden shelf)."""
+        if obj_id not in self._bodies:
+            raise KeyError(f"no object {obj_id!r} in this scene; it has {self._ids}")
+        self._call(lambda: self._teleport(obj_id, (1.5, 0.0, scene.PARK_Z + 0.05), settle=False))
 
-        def move() -> None:
-            model, data = self._need()
-            if self._held == obj_id:
-                data.eq_active[self._welds[obj_id]] = 0
-                self._held = None
-            qa, da = self._free_qadr[obj_id], self._free_dadr[obj_id]
-            data.qpos[qa: qa + 3] = [1.5, 0.0, scene.PARK_Z + 0.05]
-            data.qvel[da: da + 6] = 0.0
-            mujoco.mj_forward(model, data)
-
-        self._call(move)
+    def _teleport(self, obj_id: str, xyz: tuple[float, float, float], *, settle: bool) -> None:
+        model, data = self._need()
+        if self._held == obj_id:
+            data.eq_active[self._welds[obj_id]] = 0
+            self._held = None
+        qa, da = self._free_qadr[obj_id], self._free_dadr[obj_id]
+        data.qpos[qa: qa + 3] = xyz
+        data.qpos[qa + 3: qa + 7] = [1.0, 0.0, 0.0, 0.0]
+        data.qvel[da: da + 6] = 0.0
+        data.qvel[da + 2] = -0.01  # a velocity wakes a sleeping body (MuJoCo's wake signal)
+        mujoco.mj_forward(model, data)
+        if settle:
+            mujoco.mj_step(model, data, nstep=20)
+            self._record_places()
 
 
 class WorldView:

@@ -11,6 +11,7 @@ the same request always gets the same answer.
 from __future__ import annotations
 
 import random
+import re
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -19,7 +20,7 @@ from hime.schema import MemoryOperation, MemoryRecord, PlanItem, PlanList
 from hime.sim.standin import facts as F
 from hime.sim.standin import reasoning as R
 from hime.sim.standin import understand as U
-from hime.sim.standin.eyes import Eyes, View, judge
+from hime.sim.standin.eyes import Eyes, LazyViews, View, judge
 from hime.sim.standin.request import ChatRequest, LabelledImage, Turn
 from hime.vlm import prompts as P
 from hime.vlm.protocol import (
@@ -33,7 +34,7 @@ DEFAULT_MISS_RATE = 0.3
 """Share of true completions the Sentry answers not_done (the paper's Sentry recall is low)."""
 
 QUERY_TAGS: dict[R.Family, tuple[str, ...]] = {
-    "object_search": ("left_box", "middle_box", "right_box", F.USER_TAG),
+    "object_search": ("left_box", "middle_box", "right_box", F.TABLE_TAG, F.USER_TAG),
     "counting": (F.RECIPE_TAG, "bowl", F.USER_TAG),
     "rearrangement": (F.LAYOUT_TAG, "storage_box", F.USER_TAG),
     "unknown": (F.USER_TAG,),
@@ -49,10 +50,13 @@ class Context:
     plan: PlanList
     family: R.Family
 
+    step: int = 0
+
     @classmethod
     def read(cls, text: str) -> Context:
         instruction = U.instruction_of(text)
-        return cls(instruction, U.user_messages_of(text), U.plan_of(text), R.family_of(instruction))
+        return cls(instruction, U.user_messages_of(text), U.plan_of(text), R.family_of(instruction),
+                   U.step_of(text))
 
 
 @dataclass
@@ -95,7 +99,7 @@ class Brain:
         if kind == "planner_single":
             return kind, self.single(asked[-1])
         if kind == "transient":
-            return kind, self.transient(asked[-1])
+            return kind, self.transient(asked[-1], rng)
         if kind == "flat":
             return kind, self.flat(asked[-1])
         return kind, ("I am a stand-in model for HiMe's prompts (Sentry, Planner, transient, flat memory); "
@@ -111,8 +115,8 @@ class Brain:
         family: R.Family = "counting" if sub is not None and sub.obj in R.INGREDIENTS else "object_search"
         if sub is not None and sub.place == "recipe card":
             family = "counting"
-        views = self._views(turn.images, family)
-        done = judge(sub, views, [im.pixels for im in turn.images])
+        pixels = [im.pixels for im in turn.images]
+        done = judge(sub, LazyViews(self.eyes, pixels, R.vocabulary(family)), pixels)
         if done and rng.random() < self.miss_rate:
             done = False
         return render_sentry_reply(done)
@@ -139,7 +143,7 @@ class Brain:
             view = self.eyes.look(im.pixels, R.vocabulary(ctx.family)) if im is not None else None
             records.append((r.record, view))
         thought = self.think(ctx, frames, records)
-        ops = self.memory_ops(thought, ctx, step=U.step_of(first.text))
+        ops = self.memory_ops(thought, ctx)
         plan = self.plan(thought, ctx.plan)
         return render_planner_reply(self._summary(thought, plan, ops), ops, plan)
 
@@ -149,14 +153,14 @@ class Brain:
         plan = self.plan(thought, ctx.plan)
         return render_planner_reply(self._summary(thought, plan, []), [], plan)
 
-    def transient(self, turn: Turn) -> str:
+    def transient(self, turn: Turn, rng: random.Random) -> str:
         instruction = U.instruction_of(turn.text)
         ctx = Context(instruction, U.user_messages_of(turn.text), PlanList(), R.family_of(instruction))
         current = U.transient_subtask_of(turn.text)
         if current:
             ctx.plan = PlanList(items=[PlanItem(status="current", text=current)])
         thought = self.think(ctx, list(turn.images[-1:]), [], memoryless=True)
-        remaining = self.remaining(thought)
+        remaining = self.remaining(thought, rng)
         if not remaining:
             return render_transient_reply(current or "reset", True)
         return render_transient_reply(_line(remaining[0]), False)
@@ -187,10 +191,11 @@ class Brain:
         history = [s for s in (U.parse_subtask(i.text) for i in ctx.plan.items if i.status == "done") if s]
         item = ctx.plan.current
         current = U.parse_subtask(item.text) if item is not None else None
-        current_done = judge(current, views, pixels) if current is not None else False
+        current_done = judge(current, views, pixels, recent=None) if current is not None else False
         if current_done and current is not None:
             history.append(current)
-        b = R.Beliefs(family, ctx.instruction, ctx.messages, history, seed=self.seed, memoryless=memoryless)
+        b = R.Beliefs(family, ctx.instruction, list(ctx.messages), history, seed=self.seed, memoryless=memoryless,
+                      current=None if current_done else current, step=ctx.step)
         thought = Thought(b, current, current_done)
         if current is not None:
             thought.notes.append(f"the frames show '{current.render()}' "
@@ -204,14 +209,24 @@ class Brain:
         for fact in thought.memory:
             if not fact.past:
                 _absorb(b, fact)
+        # what the user said earlier, as remembered (a runtime may pass only the latest messages)
+        heard = {U.norm(m) for m in b.messages} | {U.norm(ctx.instruction)}
+        for fact in thought.memory:
+            if fact.kind == "pref" and not fact.past and fact.key not in heard \
+                    and fact.key not in U.norm(ctx.instruction):
+                b.messages.insert(0, str(fact.value))
+                heard.add(fact.key)
         # keyframes (flat memory): attributable facts only
         kviews = self._views(keyframes, family)
         for view in kviews:
-            for fact in _facts_in(view, None, family, history_empty=False):
+            for fact in _facts_in(view, None, family, history_empty=False, card_ok=True):
                 _absorb(b, fact)
         # frames of this request
+        untouched = not any(h.verb == "pick" for h in history)
         for i, view in enumerate(views, start=1):
-            for fact in _facts_in(view, current, family, history_empty=not any(h.verb == "pick" for h in history)):
+            # the first half of a subtask's frames may still look into the previous place
+            late = i > len(views) // 2
+            for fact in _facts_in(view, current if late else None, family, history_empty=untouched):
                 fact.frame = i
                 thought.observed.append(fact)
         _merge_observed(b, thought.observed)
@@ -225,17 +240,22 @@ class Brain:
         _apply_removals(b)
         return thought
 
-    def remaining(self, thought: Thought) -> list[R.Step]:
-        """The steps still to do, the next first."""
+    def remaining(self, thought: Thought, rng: random.Random | None = None) -> list[R.Step]:
+        """The steps still to do, the next first.
+
+        Without memory (transient) the current subtask is placed in the canonical order by its
+        text alone; when it occurs several times (the third tomato?) the position is a guess.
+        """
         b = thought.beliefs
         steps = R.plan_steps(b)
         current = thought.current
         if b.memoryless and current is not None:
-            idx = next((i for i, s in enumerate(steps) if R.same_step(s.sub, current)), None)
+            matches = [i for i, s in enumerate(steps) if R.same_step(s.sub, current)]
+            idx = (rng or random.Random(0)).choice(matches) if matches else None
             if idx is not None:
                 for s in steps[:idx]:
-                    s.done = True
-                steps[idx].done = thought.current_done
+                    s.done = s.done or not s.evident
+                steps[idx].done = steps[idx].done or thought.current_done
         todo = [s for s in steps if not s.done]
         if current is not None and not thought.current_done:
             keep = next((s for s in todo if R.same_step(s.sub, current)), None)
@@ -246,11 +266,20 @@ class Brain:
 
     def plan(self, thought: Thought, old: PlanList) -> PlanList:
         done = [i.model_copy() for i in old.items if i.status == "done"]
+        if not thought.current_done and thought.current is not None and thought.beliefs.family != "unknown":
+            # the frames did not show it, but what it was for is known now (the recipe was read)
+            steps = R.plan_steps(thought.beliefs)
+            if any(s.done and R.same_step(s.sub, thought.current) for s in steps) and \
+                    not any(not s.done and R.same_step(s.sub, thought.current) for s in steps):
+                thought.current_done = True
         if thought.current_done and old.current is not None:
             done.append(PlanItem(status="done", text=old.current.text, note=old.current.note))
-        if thought.beliefs.family == "unknown":  # no task understood: keep the plan, advance it
+        if thought.beliefs.family == "unknown":  # no task family: follow the plan, or the instruction's steps
             rest = [i for i in old.items if i.status != "done"][1 if thought.current_done else 0:]
             todo = [(i.text, i.note) for i in rest]
+            if not old.items:
+                todo = [(s.render(), None) for s in R.literal_steps(thought.beliefs.instruction)] or \
+                    [("reset", "the instruction names no subtask I can execute")]
         else:
             todo = [(s.sub.render(), s.note) for s in self.remaining(thought)]
         items = done + [PlanItem(status="current" if k == 0 else "pending", text=text, note=note)
@@ -258,7 +287,7 @@ class Brain:
         return PlanList(items=items)
 
     # ---------------------------------------------------------------------------------------
-    def memory_ops(self, thought: Thought, ctx: Context, *, step: int) -> list[MemoryOperation]:
+    def memory_ops(self, thought: Thought, ctx: Context) -> list[MemoryOperation]:
         """CREATE what is newly known, UPDATE changed facts to past (then CREATE the new), DELETE duplicates."""
         b = thought.beliefs
         ops: list[MemoryOperation] = []
@@ -297,6 +326,8 @@ class Brain:
 
         for box, contents in b.boxes.items():
             reconcile("box", box, list(contents), "observed inside the box in the wrist view")
+        if b.table_start:
+            reconcile("table", "table", list(b.table_start), "what lay on the table before sorting began")
         for toy, spot in b.layout.items():
             reconcile("layout", toy, spot, "the original layout is needed to restore it later")
         if b.recipe is not None:
@@ -308,7 +339,6 @@ class Brain:
                 reconcile("progress", "bowl", merged, "track how many ingredients went into the bowl", refine=True)
         for said in _worth_keeping(ctx):
             reconcile("pref", U.norm(said), said, "the user's words constrain the plan")
-        del step
         return ops
 
     # ---------------------------------------------------------------------------------------
@@ -352,6 +382,8 @@ def _absorb(b: R.Beliefs, fact: F.Fact) -> None:
         b.boxes[fact.key] = list(fact.value)
     elif fact.kind == "layout":
         b.layout.setdefault(fact.key, fact.value)
+    elif fact.kind == "table" and b.table_start is None:
+        b.table_start = list(fact.value)
     elif fact.kind == "recipe" and fact.value:
         b.recipe = dict(fact.value)
     elif fact.kind == "progress":
@@ -359,24 +391,31 @@ def _absorb(b: R.Beliefs, fact: F.Fact) -> None:
             b.bowl[k] = max(b.bowl.get(k, 0), v)
 
 
-def _facts_in(view: View, current: U.Subtask | None, family: R.Family, *, history_empty: bool) -> list[F.Fact]:
+def _facts_in(view: View, current: U.Subtask | None, family: R.Family, *, history_empty: bool,
+              card_ok: bool = False) -> list[F.Fact]:
     """Facts one frame shows: a box's contents, the recipe, the untouched layout."""
     out: list[F.Fact] = []
-    if view.recipe:
+    reading = current is not None and current.verb == "inspect" and current.place == "recipe card"
+    if view.recipe and (reading or card_ok or view.wrist_over == "recipe card"):  # not a glimpse in passing
         out.append(F.Fact("recipe", "recipe", dict(view.recipe)))
     if view.wrist_kind == "box_interior":
-        box = view.wrist_over if view.wrist_over in R.BOXES else None
-        if box is None and current is not None:
-            for p in (current.place, current.dst, current.src):
-                if p in R.BOXES:
-                    box = p
-                    break
+        # Which box: where the front view puts the wrist, else the box being inspected (the arm
+        # hovers over it); a pick's frames may look into other boxes in passing, so they need
+        # the front view's word.
+        box = view.wrist_over if U.place_kind(view.wrist_over or "") == "box" else None
+        if box is None and view.wrist_over is None and current is not None and current.verb == "inspect" \
+                and U.place_kind(current.place or "") == "box":
+            box = current.place
         objs = [o for o in view.wrist_objects if o != view.held and o in R.TOYS]
         if box is not None and objs:
             out.append(F.Fact("box", box, objs))
+    if family == "object_search" and history_empty:
+        loose = sorted(o for o, p in view.front.items() if o in R.TOYS and U.place_kind(p) != "box")
+        if loose:
+            out.append(F.Fact("table", "table", loose))
     if family == "rearrangement" and history_empty:
         for obj, place in view.front.items():
-            if obj in R.TOYS and place in R.SPOTS:
+            if obj in R.TOYS and U.place_kind(place) == "spot":  # a numbered spot, or "table" when unclear
                 out.append(F.Fact("layout", obj, place))
     return out
 
@@ -391,14 +430,22 @@ def _merge_observed(b: R.Beliefs, observed: list[F.Fact]) -> None:
         elif fact.kind == "layout":
             if fact.key not in b.layout:
                 b.layout[fact.key] = fact.value
+        elif fact.kind == "table":
+            if b.table_start is None:
+                b.table_start = list(fact.value)
+        elif fact.kind == "recipe":
+            # the fullest reading of the card wins: a partial view shows fewer icons, never more
+            if b.recipe is None or sum(fact.value.values()) >= sum(b.recipe.values()):
+                b.recipe = dict(fact.value)
         else:
             _absorb(b, fact)
     # keep only the earliest frame that shows each layout fact
     seen: set[tuple[str, str]] = set()
     for fact in list(observed):
-        if fact.kind == "layout":
+        if fact.kind in ("layout", "table"):
             k = (fact.kind, fact.key)
-            if k in seen or b.layout.get(fact.key) != fact.value:
+            kept = b.layout.get(fact.key) if fact.kind == "layout" else b.table_start
+            if k in seen or kept != fact.value:
                 observed.remove(fact)
             seen.add(k)
 
@@ -430,8 +477,6 @@ def _worth_keeping(ctx: Context) -> list[str]:
 
 
 def _owner(instruction: str) -> str | None:
-    import re
-
     m = re.search(r"\b([A-Z][a-z]+)'s\s+favou?rite", instruction)
     return m.group(1).lower() if m else None
 

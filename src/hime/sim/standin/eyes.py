@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import logging
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
@@ -19,6 +20,8 @@ from typing import Any
 import numpy as np
 
 from hime.sim.standin.understand import Subtask, place_kind
+
+logger = logging.getLogger(__name__)
 
 SeeFn = Callable[[np.ndarray, Sequence[str] | None], Any]
 
@@ -80,7 +83,11 @@ class Eyes:
             if key in self._cache:
                 self._cache.move_to_end(key)
                 return self._cache[key]
-        view = to_view(self._see(image, vocabulary))
+        try:
+            view = to_view(self._see(image, vocabulary))
+        except ValueError as exc:  # not a 224x448 composite, say: a model would see nothing it knows
+            logger.info("perception cannot read a %s image: %s", getattr(image, "shape", "?"), exc)
+            view = View()
         with self._lock:
             self._cache[key] = view
             while len(self._cache) > self._size:
@@ -88,17 +95,39 @@ class Eyes:
         return view
 
 
+class LazyViews(Sequence[View]):
+    """Views of a request's frames, read only when asked for: perception is the costly part
+    (tens of ms a frame) and a Sentry verdict usually needs one or two of its eight frames."""
+
+    def __init__(self, eyes: Eyes, images: Sequence[np.ndarray], vocabulary: Sequence[str] | None) -> None:
+        self._eyes = eyes
+        self._images = list(images)
+        self._vocabulary = vocabulary
+        self._views: dict[int, View] = {}
+
+    def __len__(self) -> int:
+        return len(self._images)
+
+    def __getitem__(self, index):  # type: ignore[no-untyped-def, override]
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        i = range(len(self))[index]
+        if i not in self._views:
+            self._views[i] = self._eyes.look(self._images[i], self._vocabulary)
+        return self._views[i]
+
+
 # --------------------------------------------------------------------------------------------
 # completion judgement
 
-STILL_MEAN_ABS = 2.5
-"""Mean absolute pixel change between frames below which the arm is taken to be at rest (JPEG noise ~1)."""
+STILL_MEAN_ABS = 0.4
+"""Mean absolute pixel change between frames below which the arm is at rest (measured on renders: a held pose gives 0.0, identical frames JPEG-encode identically; slow moves near waypoints give 0.2-2)."""
 
 
 def still(frames: Sequence[np.ndarray], n: int = 3) -> bool:
     """The last `n` frames barely differ: the arm has stopped (after a release, at home...)."""
     tail = list(frames)[-n:]
-    if len(tail) < 2:
+    if len(tail) < max(n, 2):
         return False
     diffs = [float(np.mean(np.abs(a.astype(np.int16) - b.astype(np.int16)))) for a, b in itertools.pairwise(tail)]
     return max(diffs) < STILL_MEAN_ABS
@@ -124,31 +153,56 @@ def placed(view: View, obj: str, dst: str) -> bool:
     return shows_place(view, dst) and obj in view.wrist_objects and place_kind(dst) in ("box", "bowl")
 
 
-def judge(sub: Subtask | None, views: Sequence[View], frames: Sequence[np.ndarray]) -> bool:
+def judge(sub: Subtask | None, views: Sequence[View], frames: Sequence[np.ndarray], *,
+          recent: int | None = 4) -> bool:
     """Do these frames (oldest first) show the subtask completed? A careful observer's rules:
 
     inspect: the wrist view shows the place (a box's black interior, the card); pick & place: the
     object was seen released at the destination (held, then at the destination not held), or the
     arm rests with the object at the destination; reset: the arm is in the home pose at the end.
+    `recent` bounds how far back an inspection may have been seen (the Sentry's window can still
+    hold the previous subtask's last frames); None looks at every frame (the Planner's frames are
+    a sample over the current subtask only).
     """
-    if sub is None or not views:
+    if sub is None or not len(views):
         return False
     last = views[-1]
     if sub.verb == "reset":
         return last.arm_home
     if sub.verb == "inspect":
         assert sub.place is not None
-        hits = [v for v in views[-4:] if shows_place(v, sub.place)]
-        if place_kind(sub.place) == "card":
-            return any(v.recipe for v in hits)
-        return bool(hits)
+        start = 0 if recent is None else max(0, len(views) - recent)
+        card = place_kind(sub.place) == "card"
+        hovering: bool | None = None
+        for i in range(len(views) - 1, start - 1, -1):  # newest first: stop at the first sight
+            v = views[i]
+            if not shows_place(v, sub.place) or not (v.recipe or not card):
+                continue
+            if v.wrist_over == sub.place or (recent is None and i >= len(views) // 2):
+                return True  # (a Planner sample's later half is this subtask's own hover)
+            # Unsure where the wrist is: leaving the previous box looks the same as arriving at
+            # this one, so only an arm at rest over an interior counts.
+            if hovering is None:
+                hovering = still(frames)
+            if hovering:
+                return True
+        return False
     assert sub.obj is not None and sub.dst is not None
     if last.held == sub.obj:
         return False
-    held_at = [i for i, v in enumerate(views) if v.held == sub.obj]
-    if held_at and any(placed(v, sub.obj, sub.dst) for v in views[held_at[-1] + 1:]):
-        return True
-    return placed(last, sub.obj, sub.dst) and still(frames) and not _left_behind(last, sub)
+    if placed(last, sub.obj, sub.dst) and not _left_behind(last, sub):
+        if still(frames):
+            return True
+        if recent is None and any(views[i].held == sub.obj for i in range(len(views) - 1)):
+            return True  # a sample over the subtask: it was carried, now it lies at the destination
+    if still(frames, n=len(frames)):
+        return False  # nothing moved in the window: no release happened in it
+    # A release in the window: held at its start (a pick takes far longer than a window, so a
+    # release inside it means the object was held when it opened), then seen at the destination.
+    first = next((i for i in range(min(2, len(views) - 1)) if views[i].held == sub.obj), None)
+    if first is None:
+        return False
+    return any(placed(views[j], sub.obj, sub.dst) for j in range(len(views) - 1, first, -1))
 
 
 def _left_behind(view: View, sub: Subtask) -> bool:

@@ -17,10 +17,11 @@ from hime.schema import MemoryRecord
 from hime.sim.standin.eyes import View
 from hime.sim.standin.understand import find_objects, find_places, norm, place_kind
 
-FactKind = Literal["box", "layout", "recipe", "progress", "pref"]
+FactKind = Literal["box", "layout", "recipe", "progress", "pref", "table"]
 
 BOX_TAG = "contents"
 LAYOUT_TAG = "original_layout"
+TABLE_TAG = "table_objects"
 RECIPE_TAG = "recipe"
 PROGRESS_TAG = "progress"
 USER_TAG = "user"
@@ -69,6 +70,10 @@ def render(fact: Fact) -> tuple[list[str], str]:
         objs: list[str] = list(fact.value)
         text = f"The {fact.key} contains {_and(objs)}." if objs else f"The {fact.key} is empty."
         return [tag(fact.key), *[tag(o) for o in objs[:3]], BOX_TAG], text
+    if fact.kind == "table":
+        objs = list(fact.value)
+        return (["table", TABLE_TAG, *[tag(o) for o in objs[:3]]],
+                f"At the start the table held {_and(objs)} (outside the boxes).")
     if fact.kind == "layout":
         return ([tag(fact.key), tag(fact.value), LAYOUT_TAG],
                 f"Originally the {fact.key} was on {fact.value} (before anything was moved).")
@@ -108,6 +113,12 @@ def read_record(record: MemoryRecord, view: View | None = None) -> Fact | None:
     words = " ".join(tags) + " " + low
     past = record.is_past
     rid = record.id
+    if USER_TAG in tags or "preference" in tags or low.startswith("user said"):
+        m = re.search(r'"(.+)"', text)
+        return Fact("pref", norm(m.group(1) if m else text), m.group(1) if m else text, rid, past=past)
+    if norm(TABLE_TAG) in tags or low.startswith("at the start the table held"):
+        objs = find_objects(low or " ".join(tags))
+        return Fact("table", "table", objs, rid, past=past) if objs else None
     if "recipe" in words:
         counts = _counts(text)
         if not counts and view is not None and view.recipe:
@@ -121,9 +132,6 @@ def read_record(record: MemoryRecord, view: View | None = None) -> Fact | None:
         if objs and places:
             return Fact("layout", objs[0], places[0], rid, past=past)
         return None
-    if USER_TAG in tags or "preference" in tags or low.startswith("user said"):
-        m = re.search(r'"(.+)"', text)
-        return Fact("pref", norm(m.group(1) if m else text), m.group(1) if m else text, rid, past=past)
     boxes = [p for p in find_places(words) if place_kind(p) == "box"]
     if boxes and (BOX_TAG in tags or "contain" in low or "inside" in words or not low):
         box = boxes[0]

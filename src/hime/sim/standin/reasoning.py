@@ -23,6 +23,7 @@ from hime.sim.standin.understand import (
     find_places,
     norm,
     number,
+    parse_subtask,
     place_kind,
 )
 
@@ -85,6 +86,12 @@ class Beliefs:
     seen: dict[str, str] = field(default_factory=dict)
     """Object -> place, in the latest front view."""
     held: str | None = None
+    current: Subtask | None = None
+    """The subtask under way (not yet done), if any."""
+    step: int = 0
+    """The control step of the request (Planner prompts state it)."""
+    table_start: list[str] | None = None
+    """Object search: the toys lying outside the boxes before anything moved (as remembered)."""
 
     # ---- derived
     def inspections(self, place: str) -> int:
@@ -103,6 +110,9 @@ class Step:
     sub: Subtask
     done: bool
     note: str | None = None
+    evident: bool = False
+    """Its completion shows in a frame (a toy no longer on its spot), so a planner without memory
+    judges it from the frame, not from where it stands in the canonical order."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -143,12 +153,16 @@ def human_additions(messages: list[str]) -> list[tuple[str, str]]:
 
 
 def table_objects(b: Beliefs) -> list[str]:
-    """Toys the front view shows outside the (opaque) boxes, plus those this plan took off the table."""
+    """The toys to sort: those remembered on the table at the start, else those the front view
+    shows outside the (opaque) boxes now, plus any this plan took or is taking off the table."""
+    moved = [h.obj for h in b.history if h.verb == "pick" and h.src == "table" and h.obj]
+    cur = b.current
+    if cur is not None and cur.verb == "pick" and cur.src == "table" and cur.dst in BOXES and cur.obj:
+        moved.append(cur.obj)
+    if b.table_start is not None:
+        return list(dict.fromkeys([*b.table_start, *moved]))
     to_plate = {h.obj for h in b.history if h.verb == "pick" and h.dst == "plate"}
     on_table = [o for o, p in b.seen.items() if o in TOYS and place_kind(p) != "box" and o not in to_plate]
-    moved = [h.obj for h in b.history if h.verb == "pick" and h.src == "table" and h.obj]
-    if b.held and b.held in TOYS and b.held not in moved and not any(b.held in c for c in b.boxes.values()):
-        moved.append(b.held)
     return list(dict.fromkeys(sorted(on_table) + moved))
 
 
@@ -222,7 +236,12 @@ def plan_object_search(b: Beliefs) -> list[Step]:
         box, known = sort_target(b, obj)
         targets[obj] = box
         done = b.picks(obj, src="table") > 0 or (b.memoryless and b.seen.get(obj) is None and b.held != obj)
-        steps.append(Step(Subtask("pick", obj=obj, src="table", dst=box), done, None if known else unsure))
+        steps.append(Step(Subtask("pick", obj=obj, src="table", dst=box), done, None if known else unsure,
+                          evident=True))
+    delivered = [h for h in b.history if h.verb == "pick" and h.dst == "plate"]
+    if delivered:  # the favourite was brought: its box has changed since, so do not re-derive it
+        steps.append(Step(delivered[-1], True))
+        return steps
     fav, box = favourite(b, targets)
     note = None
     if fav is None and box is not None and not b.memoryless:
@@ -237,7 +256,10 @@ def plan_object_search(b: Beliefs) -> list[Step]:
         box = box_of(b, fav) or stable_choice(list(BOXES), b.key(), "favbox")
         note = unsure
     done = b.picks(fav, dst="plate") > 0 or b.seen.get(fav) == "plate"
-    steps.append(Step(Subtask("pick", obj=fav, src=box, dst="plate"), done, note))
+    where = b.seen.get(fav)
+    if where is not None and place_kind(where) != "box" and where != "plate" and b.held != fav:
+        box = where  # it lies outside its box now (dropped?): fetch it from where it is seen
+    steps.append(Step(Subtask("pick", obj=fav, src=box, dst="plate"), done, note, evident=True))
     return steps
 
 
@@ -302,7 +324,9 @@ def plate_of(b: Beliefs, ing: str) -> str:
     place = b.seen.get(ing)
     if place and place_kind(place) == "plate":
         return place
-    return stable_choice(list(INGREDIENT_PLATES), b.key(), "plate", ing)
+    # Not seen on a plate: guess, and guess again on a later call (a wrong guess gets the
+    # policy nowhere, and the fallback trigger brings the Planner back).
+    return stable_choice(list(INGREDIENT_PLATES), b.key(), "plate", ing, b.step // 100)
 
 
 def plan_counting(b: Beliefs) -> list[Step]:
@@ -320,8 +344,10 @@ def plan_counting(b: Beliefs) -> list[Step]:
     for k, v in b.bowl.items():
         done[k] = max(done[k], v)
     for ing, n in needed_counts(b, recipe, done).items():
+        src = plate_of(b, ing)
+        note = None if b.seen.get(ing) == src else "plate not seen: guess"
         for k in range(n):
-            steps.append(Step(Subtask("pick", obj=ing, src=plate_of(b, ing), dst="bowl"), k < done[ing]))
+            steps.append(Step(Subtask("pick", obj=ing, src=src, dst="bowl"), k < done[ing], note))
     return steps
 
 
@@ -351,32 +377,35 @@ def plan_rearrangement(b: Beliefs) -> list[Step]:
     storage = "storage box"
     toys = list(dict.fromkeys(
         sorted(b.layout, key=lambda t: b.layout[t])
-        + sorted(o for o, p in b.seen.items() if o in TOYS and place_kind(p) == "spot" and p != "table")
+        + sorted(o for o, p in b.seen.items() if o in TOYS and place_kind(p) == "spot")
         + [h.obj for h in b.history if h.verb == "pick" and h.obj]
+        + [o for o in b.boxes.get(storage, []) if o in TOYS]
     ))
     steps: list[Step] = []
     for toy in toys:
         src = b.layout.get(toy) or b.seen.get(toy) or "table"
         done = b.picks(toy, dst=storage) > 0 or (b.memoryless and b.seen.get(toy) is None and b.held != toy)
-        steps.append(Step(Subtask("pick", obj=toy, src=src, dst=storage), done))
+        steps.append(Step(Subtask("pick", obj=toy, src=src, dst=storage), done, evident=True))
     if not restore_requested(b):
         if all(s.done for s in steps):
             steps.append(Step(Subtask("reset"), any(h.verb == "reset" for h in b.history),
                               "wait for the user to ask to put everything back"))
         return steps
+    if not toys:  # asked to put things back, but which? look into the box they went to
+        return [Step(Subtask("inspect", place=storage), False, "see which toys are in it")]
     exception = exception_of(b.instruction)
     free = [s for s in SPOTS if s not in b.layout.values()]
     for toy in toys:
         if exception and exception[0] == toy:
             target, note = exception[1], None
-        elif toy in b.layout:
+        elif b.layout.get(toy) in SPOTS:
             target, note = b.layout[toy], None
         else:
             target = stable_choice(free or list(SPOTS), b.key(), "restore", toy)
             free = [s for s in free if s != target]
             note = "original spot not remembered: guess"
         done = b.picks(toy, src=storage) > 0 or (b.seen.get(toy) == target and b.held != toy)
-        steps.append(Step(Subtask("pick", obj=toy, src=storage, dst=target), done, note))
+        steps.append(Step(Subtask("pick", obj=toy, src=storage, dst=target), done, note, evident=True))
     return steps
 
 
@@ -388,6 +417,12 @@ def plan_steps(b: Beliefs) -> list[Step]:
     if b.family == "rearrangement":
         return plan_rearrangement(b)
     return []
+
+
+def literal_steps(instruction: str) -> list[Subtask]:
+    """Subtasks written out in an instruction of no known family ("Inspect the left box, then ...")."""
+    clauses = re.split(r"[.;!?]\s*|,?\s+then\s+|,\s*and\s+finally\s+", instruction, flags=re.I)
+    return [s for s in (parse_subtask(c) for c in clauses if c.strip()) if s is not None]
 
 
 def same_step(a: Subtask, b: Subtask) -> bool:

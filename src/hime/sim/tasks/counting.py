@@ -22,6 +22,7 @@ INGREDIENTS = ("tomato", "cheese", "lettuce", "mushroom")
 PLATES = ("left plate", "middle plate", "right plate")
 COPIES = 4
 EVENT_AFTER_PICKS = 2
+"""Items in the bowl when the human speaks (3 for some seeds, see `make`)."""
 EVENT_FALLBACK_STEP = 700
 
 # (recipe per serving over roles a, b, c; servings; change) with six picks after the change.
@@ -69,6 +70,10 @@ def make(seed: int) -> Task:
                                            xyz=(pxy[0] + dx, pxy[1] + dy, 0.03)))
     layout = SceneLayout(places=["bowl", "recipe card", *PLATES], objects=objects, recipe=recipe)
 
+    # The human speaks after 2 picks, or after 3 when the card's order still leaves the changed
+    # part untouched then (one more serving of a 4-pick recipe).
+    original_total = sum(recipe.values()) * servings
+    after = int(rng.choice([2, 3])) if change == "more" and original_total >= 4 else EVENT_AFTER_PICKS
     s = "serving" if servings == 1 else "servings"
     instruction = (f"Read the recipe card and put the ingredients for {servings} {s} into the bowl, "
                    "one at a time.")
@@ -77,7 +82,7 @@ def make(seed: int) -> Task:
         return len(w.contents("bowl"))
 
     event = HumanEvent(text=event_text,
-                       due=lambda w, step: in_bowl(w) >= EVENT_AFTER_PICKS or step >= EVENT_FALLBACK_STEP)
+                       due=lambda w, step: in_bowl(w) >= after or step >= EVENT_FALLBACK_STEP)
     subtasks = [GtSubtask("inspect recipe card", done=lambda w: w.inspected("recipe card"))]
     for kind, n in final.items():
         original = recipe.get(kind, 0) * servings
@@ -94,5 +99,5 @@ def make(seed: int) -> Task:
         name="counting", seed=seed, instruction=instruction, sentry_criteria=SENTRY_CRITERIA,
         tag_examples=TAGS, layout=layout, subtasks=subtasks, events=[event],
         secrets={"recipe": recipe, "servings": servings, "change": event_text, "final": final,
-                 "plates": plate_of},
+                 "plates": plate_of, "event_after_picks": after},
     )

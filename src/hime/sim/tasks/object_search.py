@@ -19,9 +19,9 @@ from hime.sim.tasks.base import SENTRY_CRITERIA, GtSubtask, HumanEvent, Task, ar
 TOYS = ("red block", "blue ball", "green cylinder", "yellow duck", "purple block", "orange ball",
         "cyan cylinder", "pink block")
 BOXES = ("left box", "middle box", "right box")
-TABLE_SPOTS = ((0.42, -0.11), (0.44, 0.01), (0.37, 0.10))
+TABLE_SPOTS = ((0.43, -0.12), (0.44, 0.02), (0.37, -0.05))
 NAMES = ("Lily", "Tom", "Ana", "Max")
-EVENT_FALLBACK_STEP = 900
+EVENT_FALLBACK_STEP = 1000
 
 TAGS = ("Tag examples: box contents, left box, middle box, right box, inspected, table objects, "
         "sorted, preference, favourite, user said, plate")
@@ -61,11 +61,14 @@ def make(seed: int) -> Task:
     def sorted_into(kind: str, box: str):
         return lambda w: count_kind(w, box, kind) >= 2
 
-    event = HumanEvent(
-        text=f"I just put {article(added)} {added} into the {b3}.",
-        due=lambda w, step: sorted_into(x, b1)(w) or sorted_into(y, b2)(w) or step >= EVENT_FALLBACK_STEP,
-        apply=lambda w: w.put(added, b3),
-    )
+    after_sorted = int(rng.integers(1, 3))  # the human acts after the first or the second sorting
+
+    def due(w, step: int) -> bool:
+        n_sorted = int(sorted_into(x, b1)(w)) + int(sorted_into(y, b2)(w))
+        return n_sorted >= after_sorted or step >= EVENT_FALLBACK_STEP
+
+    event = HumanEvent(text=f"I just put {article(added)} {added} into the {b3}.", due=due,
+                       apply=lambda w: w.put(added, b3))
     events = [event]
     subtasks = [GtSubtask(f"inspect {b}", done=(lambda w, b=b: w.inspected(b))) for b in BOXES]
     subtasks += [
@@ -82,7 +85,7 @@ def make(seed: int) -> Task:
         name="object_search", seed=seed, instruction=instruction, sentry_criteria=SENTRY_CRITERIA,
         tag_examples=TAGS, layout=layout, subtasks=subtasks, events=events,
         secrets={"hidden": hidden, "added": added, "favourite": added, "favourite_box": b3,
-                 "table_objects": [x, y], "targets": {x: b1, y: b2}},
+                 "table_objects": [x, y], "targets": {x: b1, y: b2}, "event_after_sorted": after_sorted},
     )
 
 
