@@ -30,6 +30,11 @@ def test_window_is_the_last_frames_oldest_first() -> None:
         wm.add(frame(s))
     assert [f.step for f in wm.window()] == list(range(92, 100))
     assert [f.step for f in wm.window(3)] == [97, 98, 99]
+    wm.start_subtask(1)
+    for s in range(100, 103):
+        wm.add(Frame(image=np.zeros((2, 4, 3), np.uint8), step=s, t=s / 10, subtask_index=1))
+    assert [f.step for f in wm.window(current_only=True)] == [100, 101, 102]  # the Sentry's view
+    assert len(wm.window()) == 8
 
 
 @pytest.mark.parametrize("length", [5, 40, 333, 1500])

@@ -45,7 +45,7 @@ class Sentry:
     stats: SentryStats = field(default_factory=SentryStats)
 
     async def check(self, subtask: str, step: int) -> bool:
-        frames = self.working.window(self.config.sentry_window)
+        frames = self.working.window(self.config.sentry_window, current_only=True)
         if not frames:
             return False
         t0 = time.perf_counter()

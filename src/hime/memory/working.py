@@ -57,10 +57,17 @@ class WorkingMemory:
         self._stride = 1
         self._seen = 0
 
-    def window(self, n: int | None = None) -> list[Frame]:
-        """The last n frames (the Sentry's h_s = 8 by default), oldest first."""
+    def window(self, n: int | None = None, *, current_only: bool = False) -> list[Frame]:
+        """The last n frames (the Sentry's h_s = 8 by default), oldest first.
+
+        `current_only` keeps only frames of the current subtask: the Sentry judges whether *this*
+        subtask is done, and the end of the previous one (an object just released) looks done.
+        """
         n = self._window if n is None else n
-        return list(self._recent)[-n:] if n > 0 else []
+        frames = list(self._recent)
+        if current_only:
+            frames = [f for f in frames if f.subtask_index == self.subtask_index]
+        return frames[-n:] if n > 0 else []
 
     def latest(self) -> Frame | None:
         return self._recent[-1] if self._recent else None

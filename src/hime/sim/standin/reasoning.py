@@ -246,8 +246,8 @@ def plan_object_search(b: Beliefs) -> list[Step]:
     note = None
     if fav is None and box is not None and not b.memoryless:
         # the box the preference points at holds nothing else yet: wait for the scene to change
-        waited = any(h.verb == "reset" for h in b.history)
-        steps.append(Step(Subtask("reset"), waited, "wait: the favourite is not known yet"))
+        # never done: the task is not over while the answer is awaited (the user's word ends it)
+        steps.append(Step(Subtask("reset"), False, "wait: the favourite is not known yet"))
         return steps
     if fav is None or box is None:
         candidates = [o for c in b.boxes.values() for o in c if o not in targets] or \
@@ -387,9 +387,8 @@ def plan_rearrangement(b: Beliefs) -> list[Step]:
         done = b.picks(toy, dst=storage) > 0 or (b.memoryless and b.seen.get(toy) is None and b.held != toy)
         steps.append(Step(Subtask("pick", obj=toy, src=src, dst=storage), done, evident=True))
     if not restore_requested(b):
-        if all(s.done for s in steps):
-            steps.append(Step(Subtask("reset"), any(h.verb == "reset" for h in b.history),
-                              "wait for the user to ask to put everything back"))
+        if all(s.done for s in steps):  # not done until the user asks: the task is not over
+            steps.append(Step(Subtask("reset"), False, "wait for the user to ask to put everything back"))
         return steps
     if not toys:  # asked to put things back, but which? look into the box they went to
         return [Step(Subtask("inspect", place=storage), False, "see which toys are in it")]
