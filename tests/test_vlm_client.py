@@ -430,3 +430,22 @@ async def test_post_json_shared_helper(server: ScriptedOpenAIServer) -> None:
     assert data == embedding and attempts == 2
     assert server.requests[-1].json == {"model": "e", "input": ["a"]}
     assert server.requests[-1].headers["authorization"] == f"Bearer {KEY}"
+
+
+def test_jpeg_cache_reuses_an_encoding_and_never_a_stale_one() -> None:
+    import gc
+
+    import numpy as np
+
+    from hime.vlm import client as client_mod
+
+    cache = client_mod._JpegCache(size=4)
+    a = np.zeros((8, 8, 3), np.uint8)
+    first = cache.encode(a, client_mod.JPEG_QUALITY)
+    assert cache.encode(a, client_mod.JPEG_QUALITY) is first  # the same string object: not re-encoded
+    for value in range(1, 20):  # recycled ids must not hit the cache
+        del a
+        gc.collect()
+        a = np.full((8, 8, 3), value * 10, np.uint8)
+        assert cache.encode(a, client_mod.JPEG_QUALITY) == client_mod.encode_jpeg(a, client_mod.JPEG_QUALITY)
+    assert len(cache._items) <= 4

@@ -20,7 +20,9 @@ import base64
 import io
 import logging
 import statistics
+import threading
 import time
+import weakref
 from collections import deque
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -97,6 +99,39 @@ def encode_jpeg(image: np.ndarray, quality: int = JPEG_QUALITY) -> str:
     return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+class _JpegCache:
+    """Recently encoded arrays, by identity: turn 2 resends turn 1's frames, so each is encoded once.
+
+    Keyed by `id()` and checked through a weak reference, so a recycled id never returns a stale
+    encoding; frames are never mutated after they enter working memory.
+    """
+
+    def __init__(self, size: int = 64) -> None:
+        self.size = size
+        self._items: dict[int, tuple[weakref.ref[np.ndarray], str]] = {}
+        self._lock = threading.Lock()
+
+    def encode(self, image: np.ndarray, quality: int) -> str:
+        key = id(image)
+        with self._lock:
+            hit = self._items.get(key)
+            if hit is not None and hit[0]() is image:
+                return hit[1]
+        url = encode_jpeg(image, quality)
+        try:
+            ref = weakref.ref(image)
+        except TypeError:  # not weak-referenceable (e.g. a list): do not cache
+            return url
+        with self._lock:
+            self._items[key] = (ref, url)
+            while len(self._items) > self.size:
+                self._items.pop(next(iter(self._items)))
+        return url
+
+
+_JPEGS = _JpegCache()
+
+
 def _encode_messages(messages: list[dict[str, Any]], quality: int) -> tuple[list[dict[str, Any]], int]:
     """Messages with every array image part replaced by a standard image_url part; and the image count."""
     out: list[dict[str, Any]] = []
@@ -109,7 +144,8 @@ def _encode_messages(messages: list[dict[str, Any]], quality: int) -> tuple[list
         parts: list[Any] = []
         for part in content:
             if isinstance(part, dict) and part.get("type") == "image":
-                url = encode_jpeg(part["image"], quality)
+                url = _JPEGS.encode(part["image"], quality) if quality == JPEG_QUALITY else encode_jpeg(
+                    part["image"], quality)
                 parts.append({"type": "image_url", "image_url": {"url": url}})
                 images += 1
             else:
