@@ -110,6 +110,8 @@ def test_cli_report_only_rebuilds_tables_and_analyses(tmp_path: Path) -> None:
     assert "| 2 | 1 | 8 | 6.00 | 75% |" in analyses
     assert "| hime-standin |" in analyses
     assert (sentry / "sentry_window.png").exists() and (grid / "table.md").exists()
+    assert len((sentry / "results.csv").read_text().splitlines()) == 3  # header + 2 trials
+    assert len((scal / "results.csv").read_text().splitlines()) == 3
 
 
 def test_cli_rejects_unknown_names_and_missing_seeds(tmp_path: Path) -> None:

@@ -68,3 +68,18 @@ def test_short_episode_end_to_end(tmp_path: Path) -> None:
     assert all({"event", "step", "t"} <= e.keys() for e in events)
     assert (out / "report.html").exists()
     assert any((out / "frames").iterdir())
+
+
+@pytest.mark.slow
+def test_rounds_share_one_memory(tmp_path: Path) -> None:
+    out = tmp_path / "rounds"
+    res = run_cli("--task", "object_search", "--seed", "3", "--rounds", "2", "--max-steps", "80", "--out", str(out),
+                  "--no-live")
+    assert res.returncode == 0, res.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == 160 and summary["subtasks_total"] == 12
+    events = [json.loads(line) for line in (out / "trace.jsonl").read_text().splitlines()]
+    assert [e["seed"] for e in events if e["event"] == "episode_start"] == [3, 1003]
+    ops = [e for e in events if e["event"] == "memory_op" and e["op"] == "CREATE"]
+    assert len({e["id"] for e in ops}) == len(ops)  # ids keep counting across rounds: one store
+    assert all(e["image"] is None or not e["image"].startswith("/") for e in ops)

@@ -289,8 +289,10 @@ def sentry(b: Brain, subtask: str, codes: list[int]) -> bool:
 
 def test_sentry_judges_from_the_frames() -> None:
     b = brain()
-    assert sentry(b, "inspect left box", [1, 2])
-    assert not sentry(b, "inspect middle box", [1, 2])  # the wrist is over the left box
+    assert sentry(b, "inspect left box", [1, 2, 2, 2])  # a steady look into the interior
+    assert not sentry(b, "inspect left box", [1, 2])  # a glimpse on the way down is not yet an inspection
+    assert not sentry(b, "inspect left box", [2, 2, 2, 1])  # looked away again
+    assert not sentry(b, "inspect middle box", [1, 2, 2, 2])  # the wrist is over the left box
     assert not sentry(b, "inspect left box", [1, 1])
     assert sentry(b, "pick up red block from table and place it to left box", [1, 3, 4])
     assert not sentry(b, "pick up red block from table and place it to left box", [1, 3])
@@ -299,10 +301,10 @@ def test_sentry_judges_from_the_frames() -> None:
 
 
 def test_sentry_miss_rate_is_seeded_and_deterministic() -> None:
-    assert not sentry(brain(miss=1.0), "inspect left box", [1, 2])
+    assert not sentry(brain(miss=1.0), "inspect left box", [1, 2, 2, 2])
     b = brain(miss=0.5)
-    answers = [sentry(b, "inspect left box", [1] * k + [2]) for k in range(1, 41)]
-    assert answers == [sentry(b, "inspect left box", [1] * k + [2]) for k in range(1, 41)]
+    answers = [sentry(b, "inspect left box", [1] * k + [2, 2, 2]) for k in range(1, 41)]
+    assert answers == [sentry(b, "inspect left box", [1] * k + [2, 2, 2]) for k in range(1, 41)]
     assert 8 <= sum(answers) <= 32
 
 

@@ -37,7 +37,8 @@ def test_models_and_chat_through_the_project_client(server) -> None:
     async def ask():
         cfg = EndpointConfig(url=server.url, model="some-real-model-name", max_retries=0)
         async with OpenAIClient(cfg, name="sentry") as client:
-            msgs = P.sentry_messages("inspect left box", [frame(1), frame(2)], P.DEFAULT_SENTRY_CRITERIA)
+            msgs = P.sentry_messages("inspect left box", [frame(1), frame(2), frame(2), frame(2)],
+                                      P.DEFAULT_SENTRY_CRITERIA)
             return await client.chat(msgs, max_tokens=64)
 
     result = asyncio.run(ask())
@@ -103,8 +104,9 @@ def test_unknown_route_is_404(server) -> None:
 def test_png_images_are_accepted(server) -> None:
     msgs = [{"role": "system", "content": P.sentry_system("x")},
             {"role": "user", "content": [{"type": "text", "text": "CURRENT SUBTASK: inspect left box"},
-                                         {"type": "text", "text": "Frame 1:"},
-                                         {"type": "image_url", "image_url": {"url": data_url(frame(2))}}]}]
+                                         *[part for k in (1, 2, 3) for part in (
+                                             {"type": "text", "text": f"Frame {k}:"},
+                                             {"type": "image_url", "image_url": {"url": data_url(frame(2))}})]]}]
     r = httpx.post(f"{server.url}/chat/completions", json={"model": "m", "messages": msgs})
     assert r.status_code == 200 and "<status>done</status>" in r.json()["choices"][0]["message"]["content"]
 

@@ -28,6 +28,8 @@ class VLMError(HimeError):
         super().__init__(message)
         self.url = url
         self.reason = reason
+        self.attempts = 0
+        """HTTP requests that reached (or tried to reach) the endpoint before this error."""
 
     def __reduce__(self) -> tuple[object, ...]:
         """Pickle with the attributes (keyword-only arguments defeat Exception's default pickling).

@@ -18,6 +18,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -101,7 +102,11 @@ class Planner:
     # ---------------------------------------------------------------------------------------
     async def _chat(self, messages: list[dict[str, Any]], step: int, turn: str) -> tuple[ChatResult, float]:
         assert self.client is not None
-        result = await self.client.chat(messages, max_tokens=self.config.planner.max_tokens, role="planner")
+        try:
+            result = await self.client.chat(messages, max_tokens=self.config.planner.max_tokens, role="planner")
+        except VLMError as exc:
+            self.stats.requests += getattr(exc, "attempts", 0) or 1  # failed requests are API calls too
+            raise
         wall = result.latency_s  # the model's time on the wire; encoding and the rest are ours
         self.stats.requests += result.attempts
         await self.clock.charge(_latency(self.config.planner_latency, result))
@@ -198,9 +203,11 @@ class Planner:
         created = iter(getattr(changed, "created", []))
         for op in valid:
             rid = next(created, None) if op.type == "CREATE" else op.id
+            record = store.get(rid) if rid is not None and op.type != "DELETE" else None
             self.trace.event("memory_op", step, op=op.type, id=rid, tags=op.tags, text=op.text,
                              image_index=op.image_index,
-                             image_step=frames[op.image_index - 1].step if op.image_index else None)
+                             image_step=frames[op.image_index - 1].step if op.image_index else None,
+                             image=self._relative(record.image) if record is not None and op.image_index else None)
         for rid in getattr(changed, "evicted", []):
             self.trace.event("memory_op", step, op="EVICT", id=rid)
         self.trace.event("memory_changed", step, ids=sorted(int(i) for i in changed), size=len(store))
@@ -282,6 +289,15 @@ class Planner:
             self.on_subtask(self.procedural.subtask_index, self.procedural.current_text)
         self.trace.event("subtask", step, index=self.procedural.subtask_index,
                          text=self.procedural.current_text, complete=self.procedural.plan.is_complete)
+
+    def _relative(self, path: str | None) -> str | None:
+        """Image paths in the trace are relative to the run directory, so a run dir can be moved."""
+        if path is None or self.trace.run_dir is None:
+            return path
+        try:
+            return str(Path(path).resolve().relative_to(self.trace.run_dir.resolve()))
+        except ValueError:
+            return path
 
     def _all_user(self, new: list[str]) -> list[str]:
         """Every user message so far: a Planner turn may need what was said at the start."""

@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override one AgentConfig field (JSON value), e.g. --set sentry_window=4")
     p.add_argument("--resume", type=Path, default=None, help="continue an interrupted run directory")
+    p.add_argument("--rounds", type=int, default=1,
+                   help="simulator: run the task K times in a row (new layouts) with one shared memory")
     p.add_argument("--grasp-failure-rate", type=float, default=0.1, help="simulator: share of grasps that slip")
     p.add_argument("--sentry-miss-rate", type=float, default=0.3, help="stand-in: share of completions missed")
     p.add_argument("--memory-backend", default=None, choices=("chroma", "server", "numpy", "ephemeral", "http"),
@@ -187,14 +189,17 @@ async def run_episode(args: argparse.Namespace) -> EpisodeSummary:
     seed = resume["seed"] if resume else args.seed
     if task_name is None:
         raise ConfigError("--task is required (or --resume RUN_DIR)")
+    if args.rounds < 1 or (args.rounds > 1 and (resume or args.robot == "widowx")):
+        raise ConfigError("--rounds K needs K >= 1, the simulator, and no --resume")
     cfg = make_config(args, method)
     run_dir = args.resume or args.out or default_run_dir(task_name, method)
     run_dir.mkdir(parents=True, exist_ok=True)
 
     from hime.vlm.client import OpenAIClient
 
-    ep = build_episode(args, task_name, seed)
-    with ep.stack, standin_if_needed(cfg, args, seed) as cfg:
+    summaries: list[EpisodeSummary] = []
+    with contextlib.ExitStack() as stack:
+        cfg = stack.enter_context(standin_if_needed(cfg, args, seed))
         planner = OpenAIClient(cfg.planner, name="planner") if cfg.planner_kind != "oracle" else None
         sentry = OpenAIClient(cfg.sentry, name="sentry") if cfg.sentry_enabled else None
         try:
@@ -203,35 +208,81 @@ async def run_episode(args: argparse.Namespace) -> EpisodeSummary:
                     await client.probe()
             memory = open_memory(cfg, run_dir, args) if cfg.uses_contextual_memory else None
             if memory is not None:
-                ep.stack.callback(memory.close)
-            clock = WallClock() if (args.realtime or args.robot != "sim") else SimClock()
-            agent = Agent(cfg, ep.robot, ep.policy, ep.task, planner, sentry, memory=memory, clock=clock,  # type: ignore[arg-type]
-                          run_dir=run_dir, hooks=ep.hooks, task_name=task_name, seed=seed,
-                          start_step=resume["step"] if resume else 0,
-                          start_plan=PlanList.model_validate(resume["plan"]) if resume else None)
-            if resume:
-                for text in resume.get("user_messages", []):
-                    agent.procedural.tell(text)
-                agent.procedural.unread = 0
-            recorder = await _recorder(args, agent, cfg)
-            try:
-                with _live(agent, args) as update, _stdin_to(agent):
-                    agent.on_update = update
-                    summary = await agent.run()
-                if recorder is not None:
-                    if summary.terminated == "fault":
-                        await recorder.discard_episode()
-                    else:
-                        await recorder.save_episode()
-            finally:
-                if recorder is not None:
-                    await recorder.aclose()  # finalize: without it the dataset is unreadable
+                stack.callback(memory.close)
+            for r in range(args.rounds):
+                # rounds share the run directory and the memory: the scalability analysis measures
+                # how memory grows and whether progress holds as rounds accumulate
+                summaries.append(await _run_round(args, cfg, run_dir, task_name, seed + ROUND_SEED_STRIDE * r,
+                                                  planner, sentry, memory, resume if r == 0 else None))
+                if summaries[-1].terminated in ("fault", "interrupted"):
+                    break
         finally:
             for client in (planner, sentry):
                 if client is not None:
                     await client.aclose()
+    summary = summaries[0] if len(summaries) == 1 else merge_rounds(summaries, seed)
+    if len(summaries) > 1:
+        (run_dir / "summary.json").write_text(summary.model_dump_json(indent=2))
     _write_report(run_dir)
     return summary
+
+
+ROUND_SEED_STRIDE = 1000
+"""Round r of a multi-round run uses the world of seed + r * ROUND_SEED_STRIDE (a new layout)."""
+
+
+async def _run_round(args: argparse.Namespace, cfg: AgentConfig, run_dir: Path, task_name: str, seed: int,
+                     planner: Any, sentry: Any, memory: Any, resume: dict[str, Any] | None) -> EpisodeSummary:
+    ep = build_episode(args, task_name, seed)
+    with ep.stack:
+        clock = WallClock() if (args.realtime or args.robot != "sim") else SimClock()
+        agent = Agent(cfg, ep.robot, ep.policy, ep.task, planner, sentry, memory=memory, clock=clock,  # type: ignore[arg-type]
+                      run_dir=run_dir, hooks=ep.hooks, task_name=task_name, seed=seed,
+                      start_step=resume["step"] if resume else 0,
+                      start_plan=PlanList.model_validate(resume["plan"]) if resume else None)
+        if resume:
+            for text in resume.get("user_messages", []):
+                agent.procedural.tell(text)
+            agent.procedural.unread = 0
+        recorder = await _recorder(args, agent, cfg)
+        try:
+            with _live(agent, args) as update, _stdin_to(agent):
+                agent.on_update = update
+                summary = await agent.run()
+            if recorder is not None:
+                if summary.terminated == "fault":
+                    await recorder.discard_episode()
+                else:
+                    await recorder.save_episode()
+        finally:
+            if recorder is not None:
+                await recorder.aclose()  # finalize: without it the dataset is unreadable
+    return summary
+
+
+def merge_rounds(rounds: list[EpisodeSummary], seed: int) -> EpisodeSummary:
+    """One summary for a multi-round run: counts add up, memory size is the last round's."""
+    first, last = rounds[0], rounds[-1]
+    total = sum(r.subtasks_total for r in rounds)
+    done = sum(r.subtasks_done for r in rounds)
+    requests = sum(r.planner_requests for r in rounds)
+    hits = [r.memory_hit_rate for r in rounds if r.memory_hit_rate is not None]
+    faults: dict[str, int] = {}
+    for r in rounds:
+        for k, v in r.faults.items():
+            faults[k] = faults.get(k, 0) + v
+    return EpisodeSummary(
+        task=first.task, method=first.method, seed=seed, steps=sum(r.steps for r in rounds),
+        subtasks_total=total, subtasks_done=done, task_progress=done / total if total else 0.0,
+        planner_requests=requests, planner_invocations=sum(r.planner_invocations for r in rounds),
+        api_calls_per_subtask=requests / total if total else 0.0,
+        sentry_requests=sum(r.sentry_requests for r in rounds),
+        memory_hit_rate=sum(hits) / len(hits) if hits else None, memory_size=last.memory_size,
+        wall_s=round(sum(r.wall_s for r in rounds), 3),
+        control_lateness_p50_ms=max(r.control_lateness_p50_ms for r in rounds),
+        control_lateness_p99_ms=max(r.control_lateness_p99_ms for r in rounds),
+        control_missed_ticks=sum(r.control_missed_ticks for r in rounds), terminated=last.terminated,
+        faults=faults)
 
 
 def open_memory(cfg: AgentConfig, run_dir: Path, args: argparse.Namespace) -> Any:

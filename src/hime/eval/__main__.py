@@ -24,10 +24,12 @@ from rich.console import Console
 
 from hime.config import METHODS
 from hime.eval.report import (
+    collect_rows,
     latency_report,
     scalability_report,
     sentry_window_report,
     write_grid_report,
+    write_results_csv,
 )
 from hime.eval.runner import CommandFactory, TrialOutcome, TrialSpec, grid_specs, hime_run_command, run_grid
 
@@ -147,6 +149,7 @@ def main(argv: Sequence[str] | None = None, command_factory: CommandFactory = hi
         windows = args.sentry_windows or sorted(
             {int(p.name.rsplit("-w", 1)[1]) for p in (sentry_dir / "trials").glob("*/hime-w*")})
         table, png = sentry_window_report(sentry_dir, windows)
+        written.append(write_results_csv(collect_rows(sentry_dir), sentry_dir / "results.csv"))
         analyses.append("## Sentry precision / recall vs window length\n\n"
                         "\"done\" is the positive class; truth is the simulator's check of the current "
                         "subtask at the moment of the verdict. Verdicts pooled over all trials.\n\n" + table)
@@ -154,6 +157,7 @@ def main(argv: Sequence[str] | None = None, command_factory: CommandFactory = hi
     scal_dir = out / "scalability"
     if (scal_dir / "trials").is_dir():
         analyses.append("## Memory scalability (multi-round Object Search, hime)\n\n" + scalability_report(scal_dir))
+        written.append(write_results_csv(collect_rows(scal_dir), scal_dir / "results.csv"))
     latency_dirs = [d for d in (out, sentry_dir, scal_dir) if (d / "trials").is_dir()]
     if latency_dirs:
         analyses.append("## Planner latency per endpoint (end-to-end over complete calls)\n\n"

@@ -27,7 +27,7 @@ class ScriptedSkillPolicy:
     """Executes `inspect <place>`, `pick up <obj> from <place> and place it to <place>`, `reset`."""
 
     def __init__(self, world_knowledge: SkillView, *, horizon: int = 10, max_retries: int = 2,
-                 redo_after: int = 10) -> None:
+                 redo_after: int = 60) -> None:
         self.view = world_knowledge
         self.horizon = horizon
         self.max_retries = max_retries
@@ -95,7 +95,8 @@ class ScriptedSkillPolicy:
         At once when the object it tried still lies at the source (the grasp failed). Otherwise
         only after `redo_after` idle steps with another such object at the source: the runtime
         keeps sending the current subtask until its Sentry sees it done, so an eager redo would
-        pick one too many, but a plan asking for the same pick twice in a row (the second
+        pick one too many (the Sentry looks every 10 steps, needs the arm at rest, and misses
+        some completions: 60 idle steps give it several looks), but a plan asking for the same pick twice in a row (the second
         tomato) must get it even when the runtime does not call `reset()` between the two.
         """
         traj, skill = self._traj, self._skill

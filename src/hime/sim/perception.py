@@ -369,12 +369,21 @@ class WristReading:
 
 
 def _count_patches(labels: np.ndarray, palette: Palette, card: np.ndarray, ingredients: Sequence[str]) -> dict[str, int]:
+    """Patches per ingredient, in the card's row order (top of the wrist view first).
+
+    The order matters to a reader: a recipe is followed row by row, so the card's first row is
+    what a careful cook puts in first (the wrist camera looks at the card from the same side
+    every time, so its top row is the card's first).
+    """
     inner = ndimage.binary_erosion(card, iterations=1)
     counts: dict[str, int] = {}
+    rows: dict[str, list[float]] = {}
     for blob in object_blobs(labels, palette, _CARD_MIN_PATCH, region=inner):
         if blob.name in ingredients:
             counts[blob.name] = counts.get(blob.name, 0) + 1
-    return counts
+            rows.setdefault(blob.name, []).append(blob.centroid[0])
+    order = sorted(counts, key=lambda k: float(np.mean(rows[k])))
+    return {k: counts[k] for k in order}
 
 
 def read_wrist(wrist: np.ndarray, palette: Palette, ingredients: Sequence[str] = INGREDIENTS) -> WristReading:

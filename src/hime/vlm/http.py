@@ -126,6 +126,7 @@ async def request_json(
                 return HTTPOutcome(data, attempt, time.monotonic() - t0, time.monotonic() - start)
             failure: VLMError = _http_error(sent, shown, what, key)
             if sent.status_code not in RETRY_STATUSES and sent.status_code < 500:
+                failure.attempts = attempt  # requests that reached the endpoint, for API-call counts
                 raise failure
             retry_after = _retry_after(sent.headers.get("Retry-After"), cfg.backoff_max_s * 4)
         else:
@@ -133,6 +134,7 @@ async def request_json(
         if attempt == tries:
             if tries > 1:
                 failure.args = (f"{failure.args[0]} (gave up after {tries} attempts)",)
+            failure.attempts = attempt
             raise failure
         delay = retry_after if retry_after is not None else _backoff(cfg, attempt)
         logger.warning("%s; retry %d/%d in %.2f s", failure.args[0], attempt, cfg.max_retries, delay)

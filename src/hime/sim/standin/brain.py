@@ -191,7 +191,9 @@ class Brain:
         history = [s for s in (U.parse_subtask(i.text) for i in ctx.plan.items if i.status == "done") if s]
         item = ctx.plan.current
         current = U.parse_subtask(item.text) if item is not None else None
-        current_done = judge(current, views, pixels, recent=None) if current is not None else False
+        twins = current is not None and current.verb == "pick" and \
+            any(h.verb == "pick" and h.obj == current.obj and h.dst == current.dst for h in history)
+        current_done = judge(current, views, pixels, recent=None, twins=twins) if current is not None else False
         if current_done and current is not None:
             history.append(current)
         b = R.Beliefs(family, ctx.instruction, list(ctx.messages), history, seed=self.seed, memoryless=memoryless,
@@ -422,6 +424,15 @@ def _facts_in(view: View, current: U.Subtask | None, family: R.Family, *, histor
 
 def _merge_observed(b: R.Beliefs, observed: list[F.Fact]) -> None:
     """Newer frames override older frames and memory, except the layout (the earliest frame wins)."""
+    where = {o: box for box, contents in b.boxes.items() for o in contents}
+    for h in b.history:
+        if h.verb == "pick" and h.obj and h.dst in b.boxes:
+            where[h.obj] = h.dst
+    for fact in list(observed):
+        if fact.kind == "box" and any(where.get(o, fact.key) != fact.key for o in fact.value):
+            # An object stays in its box unless this plan or the user moved it: a frame that
+            # shows it in another box was misattributed (the arm passing over a neighbour).
+            observed.remove(fact)
     for fact in observed:
         if fact.kind == "box":
             old = b.boxes.get(fact.key, [])

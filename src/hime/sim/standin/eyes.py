@@ -154,7 +154,7 @@ def placed(view: View, obj: str, dst: str) -> bool:
 
 
 def judge(sub: Subtask | None, views: Sequence[View], frames: Sequence[np.ndarray], *,
-          recent: int | None = 4) -> bool:
+          recent: int | None = 4, twins: bool | None = None) -> bool:
     """Do these frames (oldest first) show the subtask completed? A careful observer's rules:
 
     inspect: the wrist view shows the place (a box's black interior, the card); pick & place: the
@@ -162,7 +162,8 @@ def judge(sub: Subtask | None, views: Sequence[View], frames: Sequence[np.ndarra
     arm rests with the object at the destination; reset: the arm is in the home pose at the end.
     `recent` bounds how far back an inspection may have been seen (the Sentry's window can still
     hold the previous subtask's last frames); None looks at every frame (the Planner's frames are
-    a sample over the current subtask only).
+    a sample over the current subtask only). `twins`: the destination may already hold an object
+    of the same kind (default: when it is the bowl, which ingredients are put into repeatedly).
     """
     if sub is None or not len(views):
         return False
@@ -173,6 +174,14 @@ def judge(sub: Subtask | None, views: Sequence[View], frames: Sequence[np.ndarra
         assert sub.place is not None
         start = 0 if recent is None else max(0, len(views) - recent)
         card = place_kind(sub.place) == "card"
+        if recent is not None:
+            # The Sentry: the interior shows already from the travel height, on the way down;
+            # an inspection is a steady look from close above, so the last frames must show
+            # the place and the arm must have stopped descending.
+            tail = views[-2:]
+            return len(tail) == 2 and all(
+                shows_place(v, sub.place) and (v.recipe or not card) and v.wrist_over in (None, sub.place)
+                for v in tail) and still(frames)
         hovering: bool | None = None
         for i in range(len(views) - 1, start - 1, -1):  # newest first: stop at the first sight
             v = views[i]
@@ -190,12 +199,21 @@ def judge(sub: Subtask | None, views: Sequence[View], frames: Sequence[np.ndarra
     assert sub.obj is not None and sub.dst is not None
     if last.held == sub.obj:
         return False
+    # The bowl may already hold a twin of the object (the second tomato): seeing the kind in it
+    # proves nothing while the gripper may still hold this one (held is often hidden by the
+    # fingers), so only an arm at rest after the release, or one that has risen clear of the
+    # bowl with empty fingers, counts there.
+    if twins is None:
+        twins = place_kind(sub.dst) == "bowl"
     if placed(last, sub.obj, sub.dst) and not _left_behind(last, sub):
         if still(frames):
             return True
-        if recent is None and any(views[i].held == sub.obj for i in range(len(views) - 1)):
-            return True  # a sample over the subtask: it was carried, now it lies at the destination
-    if still(frames, n=len(frames)):
+        carried = any(views[i].held == sub.obj for i in range(len(views) - 2 if twins else len(views) - 1))
+        # a sample over the subtask: it was carried, now it lies at the destination (with a twin
+        # possibly there already: not seen held in the last two samples, tens of steps apart)
+        if recent is None and carried and (not twins or (len(views) >= 3 and views[-2].held != sub.obj)):
+            return True
+    if twins or still(frames, n=len(frames)):
         return False  # nothing moved in the window: no release happened in it
     # A release in the window: held at its start (a pick takes far longer than a window, so a
     # release inside it means the object was held when it opened), then seen at the destination.

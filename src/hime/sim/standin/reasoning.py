@@ -324,6 +324,11 @@ def plate_of(b: Beliefs, ing: str) -> str:
     place = b.seen.get(ing)
     if place and place_kind(place) == "plate":
         return place
+    # Not in view now (the arm hides it, or its plate is running out): where this plan took it
+    # from before is where it lies (the plate under the current pick only if that one worked).
+    for h in reversed(b.history):
+        if h.verb == "pick" and h.obj == ing and h.src and place_kind(h.src) == "plate":
+            return h.src
     # Not seen on a plate: guess, and guess again on a later call (a wrong guess gets the
     # policy nowhere, and the fallback trigger brings the Planner back).
     return stable_choice(list(INGREDIENT_PLATES), b.key(), "plate", ing, b.step // 100)
@@ -345,7 +350,8 @@ def plan_counting(b: Beliefs) -> list[Step]:
         done[k] = max(done[k], v)
     for ing, n in needed_counts(b, recipe, done).items():
         src = plate_of(b, ing)
-        note = None if b.seen.get(ing) == src else "plate not seen: guess"
+        known = b.seen.get(ing) == src or any(h.verb == "pick" and h.obj == ing and h.src == src for h in b.history)
+        note = None if known else "plate not seen: guess"
         for k in range(n):
             steps.append(Step(Subtask("pick", obj=ing, src=src, dst="bowl"), k < done[ing], note))
     return steps
