@@ -31,7 +31,6 @@ from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, ValidationError
-from scipy import stats
 
 from hime.schema import EpisodeSummary
 
@@ -212,6 +211,8 @@ def mean_ci(
     if n < 2:
         return Interval(n=1, mean=mean, low=math.nan, high=math.nan, confidence=confidence)
     sem = float(xs.std(ddof=1)) / math.sqrt(n)
+    from scipy import stats  # a second of import: only intervals need it
+
     half = float(stats.t.ppf(0.5 + confidence / 2, df=n - 1)) * sem
     low, high = max(bounds[0], mean - half), min(bounds[1], mean + half)
     return Interval(n=n, mean=mean, low=low, high=high, confidence=confidence)

@@ -13,9 +13,10 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from matplotlib.figure import Figure
+if TYPE_CHECKING:  # matplotlib costs seconds to import: only the grid plots need it
+    from matplotlib.figure import Figure
 
 from hime.eval.metrics import (
     TABLE_METRICS,
@@ -194,6 +195,8 @@ def plot_grouped(
         groups.append(("Average", pooled_by_method(rows, (metric,))))
     scale = 100.0 if metric in PERCENT_METRICS else 1.0
     width = 0.8 / len(present)
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(max(6.0, 1.6 * len(groups) + 0.5 * len(present)), 4.0))
     ax = fig.subplots()
     for j, method in enumerate(present):
@@ -304,6 +307,8 @@ def sentry_window_report(grid_dir: str | Path, windows: Sequence[int]) -> tuple[
     present = [k for k in windows if by_window.get(k, Confusion()).total]
     if not present:
         return "\n".join(lines) + "\n", None
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(4.5, 3.2))
     ax = fig.subplots()
     for name in ("precision", "recall"):
