@@ -62,6 +62,8 @@ def make_agent(srv: ScriptedOpenAIServer, tmp_path: Path, cfg: AgentConfig, arm:
     es = cfg.sentry.model_copy(update={"url": srv.url, "model": "test-model", "backoff_s": 0.001,
                                         "max_retries": 1})
     cfg = cfg.model_copy(update={"planner": ep, "sentry": es})
+    if memory is None:
+        memory = ContextualMemory.open(None, backend="numpy", embedder=HashingEmbedder())
     return Agent(cfg, arm or TinyArm(), ConstantPolicy(), TASK, OpenAIClient(ep, name="planner"),
                  OpenAIClient(es, name="sentry"), memory=memory, clock=SimClock(), run_dir=tmp_path / "run")
 
@@ -75,9 +77,8 @@ async def test_two_turn_flow_sentry_trigger_and_batch_validation(tmp_path: Path)
         return "<status>done</status>" if sentry_calls["n"] in (3, 6) else "<status>not_done</status>"
 
     brain = Brain(sentry=sentry, turn1=lambda r: TURN1, turn2=lambda r: next(turn2_replies)(r))
-    memory = ContextualMemory.open(None, backend="numpy", embedder=HashingEmbedder())
     with ScriptedOpenAIServer(responder=brain) as srv:
-        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=400), memory=memory)
+        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=400))
         summary = await agent.run()
 
     assert summary.terminated == "plan_complete"
@@ -87,7 +88,7 @@ async def test_two_turn_flow_sentry_trigger_and_batch_validation(tmp_path: Path)
     verdicts = [e for e in read_trace(tmp_path / "run") if e["event"] == "sentry_verdict"]
     assert [v["done"] for v in verdicts].count(True) == 2 and len(verdicts) == 6
     # batch validation: the valid CREATE was applied with its frame; the two bad ops were rejected
-    recs = memory.records()
+    recs = agent.memory.records()  # type: ignore[union-attr]
     assert [r.text for r in recs] == ["the left box must be inspected"]
     assert recs[0].image is not None and Path(recs[0].image).exists()
     events = read_trace(tmp_path / "run")
@@ -114,9 +115,8 @@ async def test_protocol_error_is_reasked_once_then_old_plan_kept(tmp_path: Path)
         return next(replies, "nothing")
 
     brain = Brain(turn1=lambda r: TURN1, turn2=turn2)
-    memory = ContextualMemory.open(None, backend="numpy", embedder=HashingEmbedder())
     with ScriptedOpenAIServer(responder=brain) as srv:
-        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=30), memory=memory)
+        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=30))
         summary = await agent.run()
     # no plan ever: the agent held still, never claimed completion, and stopped with a fault
     assert summary.terminated == "fault"
@@ -165,10 +165,9 @@ async def test_virtual_timing_and_hold_while_planning(tmp_path: Path) -> None:
 
 async def test_cancellation_leaves_robot_safe(tmp_path: Path) -> None:
     brain = Brain(turn1=lambda r: TURN1, turn2=turn2_first)
-    memory = ContextualMemory.open(None, backend="numpy", embedder=HashingEmbedder())
     arm = TinyArm(observe_s=0.002)
     with ScriptedOpenAIServer(responder=brain) as srv:
-        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=100000), arm=arm, memory=memory)
+        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=100000), arm=arm)
         task = asyncio.create_task(agent.run())
         while len(arm.acts) < 20:
             await asyncio.sleep(0.01)
@@ -181,10 +180,9 @@ async def test_cancellation_leaves_robot_safe(tmp_path: Path) -> None:
 
 async def test_robot_fault_stops_with_fault_and_safe(tmp_path: Path) -> None:
     brain = Brain(turn1=lambda r: TURN1, turn2=turn2_first)
-    memory = ContextualMemory.open(None, backend="numpy", embedder=HashingEmbedder())
     arm = TinyArm(fail_at=15)
     with ScriptedOpenAIServer(responder=brain) as srv:
-        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=500), arm=arm, memory=memory)
+        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=500), arm=arm)
         summary = await agent.run()
     assert summary.terminated == "fault" and summary.faults["robot"] == 1
     assert arm.safe_calls == 1
@@ -192,9 +190,8 @@ async def test_robot_fault_stops_with_fault_and_safe(tmp_path: Path) -> None:
 
 async def test_user_message_triggers_planner_and_reaches_prompt(tmp_path: Path) -> None:
     brain = Brain(turn1=lambda r: TURN1, turn2=turn2_first)
-    memory = ContextualMemory.open(None, backend="numpy", embedder=HashingEmbedder())
     with ScriptedOpenAIServer(responder=brain) as srv:
-        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=60), memory=memory)
+        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=60))
 
         def speak(a: Agent) -> None:
             if a.step == 20 and not a.procedural.user_messages:
@@ -218,10 +215,9 @@ class BrokenPolicy:
 
 async def test_a_policy_that_keeps_failing_ends_the_episode_safely(tmp_path: Path) -> None:
     brain = Brain(turn1=lambda r: TURN1, turn2=turn2_first)
-    memory = ContextualMemory.open(None, backend="numpy", embedder=HashingEmbedder())
     arm = TinyArm()
     with ScriptedOpenAIServer(responder=brain) as srv:
-        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=500), arm=arm, memory=memory)
+        agent = make_agent(srv, tmp_path, AgentConfig.preset("hime", max_steps=500), arm=arm)
         agent.scheduler.policy = BrokenPolicy()  # type: ignore[assignment]
         summary = await agent.run()
     assert summary.terminated == "fault" and summary.faults["policy"] == 20
