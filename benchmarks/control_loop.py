@@ -31,7 +31,7 @@ import numpy as np
 
 from hime import Agent, AgentConfig, Observation, TaskPrompt, WallClock
 from hime.memory.contextual import ContextualMemory
-from hime.memory.embedders import HashingEmbedder
+from hime.memory.embedders import MiniLMEmbedder
 from hime.vlm.client import OpenAIClient
 from hime.vlm.prompts import SENTRY_MARKER
 
@@ -100,13 +100,17 @@ def _bare_loop(seconds: float, hz: float, out_q: mp.Queue) -> None:  # type: ign
 
 
 class CameraArm:
-    """A Robot with 224x224 textured frames, so JPEG encoding costs what real frames cost."""
+    """A Robot whose frames are real simulator renders (shifted each tick), so encoding and
+    keyframe writes cost what the main job's frames cost, without the simulator's own load."""
 
     camera_names = ("front", "wrist")
 
     def __init__(self) -> None:
-        rng = np.random.default_rng(0)
-        self._base = rng.integers(0, 255, (224, 224, 3), dtype=np.uint8)
+        from hime.sim.harness import SimEpisode
+
+        with SimEpisode("counting", 0) as ep:
+            obs = ep.robot.observe()
+        self._front, self._wrist = obs.images["front"], obs.images["wrist"]
         self.k = 0
 
     def connect(self) -> None: ...
@@ -115,8 +119,8 @@ class CameraArm:
 
     def observe(self) -> Observation:
         self.k += 1
-        img = np.roll(self._base, self.k, axis=1)
-        return Observation(images={"front": img, "wrist": img[::-1].copy()}, state=np.zeros(7))
+        return Observation(images={"front": np.roll(self._front, self.k % 7, axis=1),
+                                   "wrist": np.roll(self._wrist, self.k % 5, axis=0)}, state=np.zeros(7))
 
     def act(self, action: np.ndarray) -> None: ...
 
@@ -132,12 +136,13 @@ def pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values) * 1000.0, q)) if values else 0.0
 
 
-async def run_agent(url: str, seconds: float, run_dir: Path) -> Agent:
+async def run_agent(url: str, seconds: float, run_dir: Path, backend: str) -> Agent:
     base = AgentConfig.preset("hime", max_steps=int(seconds * 10), fallback_every=20)
     ep = base.planner.model_copy(update={"url": url, "model": "bench", "timeout_s": 30})
     es = base.sentry.model_copy(update={"url": url, "model": "bench", "timeout_s": 30})
     cfg = base.model_copy(update={"planner": ep, "sentry": es, "pending_policy": "continue"})
-    memory = ContextualMemory.open(run_dir / "memory", backend="chroma", embedder=HashingEmbedder(),
+    # `server`: chroma in its own process, the wall clock's default in hime.run (its writes hold the GIL)
+    memory = ContextualMemory.open(run_dir / "memory", backend=backend, embedder=MiniLMEmbedder(),
                                    images_dir=run_dir / "frames")
     agent = Agent(cfg, CameraArm(), Policy(), TaskPrompt(instruction="bench", sentry_criteria="bench"),
                   OpenAIClient(ep, name="planner"), OpenAIClient(es, name="sentry"), memory=memory,
@@ -151,6 +156,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--delay", type=float, default=2.0)
+    ap.add_argument("--memory-backend", default="server", choices=("server", "chroma", "numpy"))
     args = ap.parse_args()
     ctx = mp.get_context("spawn")
     port_q, bare_q = ctx.Queue(), ctx.Queue()
@@ -160,7 +166,7 @@ def main() -> int:
     bare = ctx.Process(target=_bare_loop, args=(args.seconds, 10.0, bare_q), daemon=True)
     with tempfile.TemporaryDirectory() as tmp:
         result: dict[str, Agent] = {}
-        t = threading.Thread(target=lambda: result.update(a=asyncio.run(run_agent(url, args.seconds, Path(tmp)))))
+        t = threading.Thread(target=lambda: result.update(a=asyncio.run(run_agent(url, args.seconds, Path(tmp), args.memory_backend))))
         bare.start()
         t.start()
         t.join()
@@ -172,6 +178,7 @@ def main() -> int:
     r50, r99 = pct(st.lateness_s, 50), pct(st.lateness_s, 99)
     b50, b99 = pct(bare_late, 50), pct(bare_late, 99)
     print(f"window {args.seconds:.0f} s at 10 Hz; server answers after {args.delay:.1f} s; "
+          f"memory backend {args.memory_backend}; "
           f"sentry requests {agent.sentry.stats.requests if agent.sentry else 0}, "
           f"planner invocations {agent.planner.stats.invocations} ({agent.planner.stats.requests} requests)")
     print(f"{'':18s}{'p50 ms':>9s}{'p99 ms':>9s}{'missed':>8s}{'ticks':>7s}")

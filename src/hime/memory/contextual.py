@@ -57,6 +57,9 @@ __all__ = ["ApplyResult", "ContextualMemory", "Hit", "InvalidMemoryOperation", "
            "MemoryWriteError", "present"]
 
 
+TERM_CACHE = 256
+"""Query-term vectors kept for reuse across Planner turns."""
+
 class InvalidMemoryOperation(HimeError, ValueError):
     """An operation the memory refuses (unknown or deleted id, bad image index, policy)."""
 
@@ -180,6 +183,7 @@ class ContextualMemory:
         self._dead: dict[int, MemoryRecord] = {}
         self._tag_index: dict[str, set[int]] = {}
         self._tag_vecs: dict[str, np.ndarray] = {}
+        self._term_vecs: dict[str, np.ndarray] = {}  # recent query terms (not tags), oldest first
         self._tag_matrix: tuple[list[str], np.ndarray] | None = None
         self._past: set[int] = set()  # live records marked past (MemoryRecord.is_past), for ranking
         self._next_id = 1
@@ -305,7 +309,7 @@ class ContextualMemory:
                 if not candidates:
                     return []
             self._ensure_tag_vectors()
-            vecs = self.embedder.embed([tag_key(t) or t for t in terms])
+            vecs = self._embed_terms([tag_key(t) or t for t in terms])
             try:
                 text_hits = self.backend.search(
                     vecs, k, candidates=None if candidates is None else sorted(candidates),
@@ -348,6 +352,18 @@ class ContextualMemory:
         if len(top) < k:
             top += heapq.nlargest(k - len(top), pool & self._past)
         return top
+
+    def _embed_terms(self, keys: list[str]) -> np.ndarray:
+        """Query-term vectors, reusing stored tags' vectors and recent terms' (a Planner asks for
+        the same few tags every turn). Kept apart from `_tag_vecs` on purpose: a query term must
+        never become a "stored tag" that matches itself (the prototype's retrieval bug)."""
+        missing = [t for t in dict.fromkeys(keys) if t not in self._tag_vecs and t not in self._term_vecs]
+        if missing:
+            for key, vec in zip(missing, self.embedder.embed(missing), strict=True):
+                self._term_vecs[key] = vec
+            while len(self._term_vecs) > TERM_CACHE:
+                self._term_vecs.pop(next(iter(self._term_vecs)))
+        return np.stack([self._tag_vecs[t] if t in self._tag_vecs else self._term_vecs[t] for t in keys])
 
     def _ensure_tag_vectors(self) -> None:
         """Embed stored tags that have no vector yet (after a reopen); never a query term."""
