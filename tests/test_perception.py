@@ -66,7 +66,9 @@ def test_recipe_cards_are_counted_exactly() -> None:
     for _ in range(30):
         names = [str(n) for n in rng.choice(INGREDIENTS, size=int(rng.integers(1, 4)), replace=False)]
         recipe = {n: int(rng.integers(1, 5)) for n in names}
-        assert perception.read_recipe(card_view(recipe, rng)) == recipe
+        read = perception.read_recipe(card_view(recipe, rng))
+        assert read == recipe
+        assert list(read or {}) == list(recipe)  # in the card's row order: a recipe is followed row by row
 
 
 def test_box_interior_contents_and_an_empty_box() -> None:
@@ -179,7 +181,7 @@ def test_real_renders_inspection_views(read: list[tuple[Episode, list[perception
                 contents += sorted(sight.wrist_objects) == sorted(set(shot.inside.get(place, [])))
             if want == "card":
                 cards += 1
-                recipe += sight.recipe == shot.recipe
+                recipe += sight.recipe == shot.recipe and list(sight.recipe or {}) == list(shot.recipe or {})
     print(f"\ninspection frames {total}: kind {_rate(kind, total):.0%}, box contents {_rate(contents, boxes):.0%} "
           f"of {boxes}, recipe {_rate(recipe, cards):.0%} of {cards}, wrist_over not wrong {_rate(over, total):.0%}")
     assert boxes >= 10 and cards >= 3

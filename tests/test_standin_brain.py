@@ -294,7 +294,9 @@ def test_sentry_judges_from_the_frames() -> None:
     assert not sentry(b, "inspect left box", [2, 2, 2, 1])  # looked away again
     assert not sentry(b, "inspect middle box", [1, 2, 2, 2])  # the wrist is over the left box
     assert not sentry(b, "inspect left box", [1, 1])
-    assert sentry(b, "pick up red block from table and place it to left box", [1, 3, 4])
+    assert sentry(b, "pick up red block from table and place it to left box", [1, 3, 4, 4, 4])
+    # a same-coloured object may be in the box already: a sight while the arm moves is no proof
+    assert not sentry(b, "pick up red block from table and place it to left box", [1, 3, 4])
     assert not sentry(b, "pick up red block from table and place it to left box", [1, 3])
     assert sentry(b, "reset", [8, 1]) and not sentry(b, "reset", [1, 8])
     assert not sentry(b, "dance a little", [1, 2])
@@ -419,3 +421,18 @@ def test_transient_asked_to_put_back_looks_into_the_storage_box_then_guesses() -
     nxt = parse_transient_reply(brain().answer(request(msgs)))
     assert nxt.plan is not None and nxt.plan.current is not None
     assert re.match(r"pick up (red block|yellow duck) from storage box and place it to spot \d", nxt.plan.current.text)
+
+
+def test_a_pick_the_user_made_unneeded_is_dropped_not_counted() -> None:
+    """The user drops the ingredient whose pick is under way (frames: not finished): the pick is
+    no longer wanted, and it must not become a [done] line that later turns count as in the bowl."""
+    cheese = "pick up cheese from middle plate and place it to bowl"
+    lettuce = "pick up lettuce from right plate and place it to bowl"
+    pl = plan(["inspect recipe card", PICK_TOMATO, PICK_TOMATO, cheese, cheese, lettuce], lettuce)
+    said = ("I don't like lettuce any more: use cheese instead of lettuce.",)
+    _, reply = two_turns(brain(), COUNT, pl, [6, 6], [RECIPE], said)
+    assert reply.plan is not None
+    assert lines(reply.plan, "done").count(lettuce) == 1  # the one seen done, not the one under way
+    assert lines(reply.plan, "current") + lines(reply.plan, "pending") == [cheese]
+    progress = [op for op in reply.operations if "bowl" in op.tags]
+    assert progress and "1 lettuce" in (progress[0].text or "") and "2 cheese" in (progress[0].text or "")

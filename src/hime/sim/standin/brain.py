@@ -231,10 +231,17 @@ class Brain:
             for fact in _facts_in(view, current if late else None, family, history_empty=untouched):
                 fact.frame = i
                 thought.observed.append(fact)
-        _merge_observed(b, thought.observed)
+        _merge_observed(b, thought.observed, current)
         if views:
             b.seen = dict(views[-1].front)
             b.held = views[-1].held
+            if family == "counting":
+                # Plates stay put: an ingredient the arm hides in the latest frame is where an
+                # earlier frame of this request saw it on a plate.
+                for v in reversed(views[:-1]):
+                    for obj, place in v.front.items():
+                        if U.place_kind(place) == "plate":
+                            b.seen.setdefault(obj, place)
         _apply_history(b)
         for obj, box in R.human_additions(ctx.messages):
             if box in b.boxes and obj not in b.boxes[box] and R.box_of(b, obj) is None:
@@ -273,7 +280,11 @@ class Brain:
             steps = R.plan_steps(thought.beliefs)
             if any(s.done and R.same_step(s.sub, thought.current) for s in steps) and \
                     not any(not s.done and R.same_step(s.sub, thought.current) for s in steps):
-                thought.current_done = True
+                # A counting pick is done when it is seen done, never because enough of its kind
+                # is in the bowl: then the user's change made it unneeded, and it is dropped (a
+                # [done] line would be counted as one more in the bowl by every later turn).
+                superseded = thought.beliefs.family == "counting" and thought.current.verb == "pick"
+                thought.current_done = not superseded
         if thought.current_done and old.current is not None:
             done.append(PlanItem(status="done", text=old.current.text, note=old.current.note))
         if thought.beliefs.family == "unknown":  # no task family: follow the plan, or the instruction's steps
@@ -422,8 +433,25 @@ def _facts_in(view: View, current: U.Subtask | None, family: R.Family, *, histor
     return out
 
 
-def _merge_observed(b: R.Beliefs, observed: list[F.Fact]) -> None:
+def _one_box_each(observed: list[F.Fact], current: U.Subtask | None) -> None:
+    """An object seen in two boxes within one request is in one of them only: the box being
+    inspected, else the box of the latest frame that shows it (earlier frames of a sample may
+    look into a neighbour on the way)."""
+    claims: dict[str, str] = {}
+    inspecting = current.place if current is not None and current.verb == "inspect" else None
+    for fact in sorted((f for f in observed if f.kind == "box"), key=lambda f: f.frame or 0):
+        for o in fact.value:
+            if o not in claims or claims[o] != inspecting:
+                claims[o] = fact.key
+    for fact in [f for f in observed if f.kind == "box"]:
+        fact.value = [o for o in fact.value if claims.get(o, fact.key) == fact.key]
+        if not fact.value:
+            observed.remove(fact)
+
+
+def _merge_observed(b: R.Beliefs, observed: list[F.Fact], current: U.Subtask | None = None) -> None:
     """Newer frames override older frames and memory, except the layout (the earliest frame wins)."""
+    _one_box_each(observed, current)
     where = {o: box for box, contents in b.boxes.items() for o in contents}
     for h in b.history:
         if h.verb == "pick" and h.obj and h.dst in b.boxes:

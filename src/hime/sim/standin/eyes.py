@@ -61,8 +61,12 @@ def _perception_see(image: np.ndarray, vocabulary: Sequence[str] | None) -> Any:
     from hime.sim import perception  # imported late: scipy is only needed when serving
 
     see = perception.see
+    vocab = list(vocabulary) if vocabulary is not None else None
+    # Ingredients only ever share a table with the counting set-up (bowl, card, three plates):
+    # naming its places keeps a half-hidden plate from being read as another set-up's box.
+    places = list(perception.COUNTING_PLACES) if vocab and set(vocab) <= set(perception.INGREDIENTS) else None
     try:
-        return see(image, vocabulary=list(vocabulary) if vocabulary is not None else None)
+        return see(image, vocabulary=vocab, places=places)
     except TypeError:
         return see(image)
 
@@ -163,7 +167,8 @@ def judge(sub: Subtask | None, views: Sequence[View], frames: Sequence[np.ndarra
     `recent` bounds how far back an inspection may have been seen (the Sentry's window can still
     hold the previous subtask's last frames); None looks at every frame (the Planner's frames are
     a sample over the current subtask only). `twins`: the destination may already hold an object
-    of the same kind (default: when it is the bowl, which ingredients are put into repeatedly).
+    of the same kind or colour (default: the bowl, which ingredients are put into repeatedly, and
+    boxes, which objects are sorted into by colour; perception names objects by colour).
     """
     if sub is None or not len(views):
         return False
@@ -203,8 +208,8 @@ def judge(sub: Subtask | None, views: Sequence[View], frames: Sequence[np.ndarra
     # proves nothing while the gripper may still hold this one (held is often hidden by the
     # fingers), so only an arm at rest after the release, or one that has risen clear of the
     # bowl with empty fingers, counts there.
-    if twins is None:
-        twins = place_kind(sub.dst) == "bowl"
+    if twins is None:  # the Sentry cannot know: the bowl, or a box sorted by colour (a same-coloured object inside)
+        twins = place_kind(sub.dst) in ("bowl", "box")
     if placed(last, sub.obj, sub.dst) and not _left_behind(last, sub):
         if still(frames):
             return True
