@@ -140,7 +140,7 @@ class Planner:
         images = [f.image for f in frames]
         user = self.procedural.take_unread()
         size = await asyncio.to_thread(len, self.memory)
-        turn1 = prompts.planner_turn1_messages(self.task, self.procedural.plan, self._all_user(user), images,
+        turn1 = prompts.planner_turn1_messages(self.task, self.procedural.plan, self._all_user(), images,
                                                step=step, t=self.clock.now(), memory_size=size)
         reply1, convo, model1 = await self._ask(turn1, parse_planner_reply, step, "1")
         if reply1 is None:
@@ -215,8 +215,8 @@ class Planner:
     # ---------------------------------------------------------------------------------------
     async def _single(self, step: int, kind: str) -> tuple[bool, float]:
         """One-turn planners: the plan-only prompt, the transient and the flat-memory baselines."""
-        user = self.procedural.take_unread()
-        everything = self._all_user(user)
+        user = self.procedural.take_unread()  # consumed now; handed back if the turn fails
+        everything = self._all_user()
         if kind == "transient":
             last = self.working.latest()
             if last is None:
@@ -299,9 +299,8 @@ class Planner:
         except ValueError:
             return path
 
-    def _all_user(self, new: list[str]) -> list[str]:
+    def _all_user(self) -> list[str]:
         """Every user message so far: a Planner turn may need what was said at the start."""
-        del new  # already part of user_messages; kept unread count for triggering only
         return list(self.procedural.user_messages)
 
     def _requeue(self, user: list[str]) -> None:
