@@ -213,7 +213,8 @@ async def run_episode(args: argparse.Namespace) -> EpisodeSummary:
                 # rounds share the run directory and the memory: the scalability analysis measures
                 # how memory grows and whether progress holds as rounds accumulate
                 summaries.append(await _run_round(args, cfg, run_dir, task_name, seed + ROUND_SEED_STRIDE * r,
-                                                  planner, sentry, memory, resume if r == 0 else None))
+                                                  planner, sentry, memory, resume if r == 0 else None,
+                                                  announce=NEW_ROUND_MESSAGE if r > 0 else None))
                 if summaries[-1].terminated in ("fault", "interrupted"):
                     break
         finally:
@@ -228,11 +229,14 @@ async def run_episode(args: argparse.Namespace) -> EpisodeSummary:
 
 
 ROUND_SEED_STRIDE = 1000
+NEW_ROUND_MESSAGE = "A new round starts: I have changed what is in the boxes and on the table."
+"""As in the paper's multi-round Object Search, the contents change at each round's start."""
 """Round r of a multi-round run uses the world of seed + r * ROUND_SEED_STRIDE (a new layout)."""
 
 
 async def _run_round(args: argparse.Namespace, cfg: AgentConfig, run_dir: Path, task_name: str, seed: int,
-                     planner: Any, sentry: Any, memory: Any, resume: dict[str, Any] | None) -> EpisodeSummary:
+                     planner: Any, sentry: Any, memory: Any, resume: dict[str, Any] | None, *,
+                     announce: str | None = None) -> EpisodeSummary:
     ep = build_episode(args, task_name, seed)
     with ep.stack:
         clock = WallClock() if (args.realtime or args.robot != "sim") else SimClock()
@@ -244,6 +248,8 @@ async def _run_round(args: argparse.Namespace, cfg: AgentConfig, run_dir: Path, 
             for text in resume.get("user_messages", []):
                 agent.procedural.tell(text)
             agent.procedural.unread = 0
+        if announce:
+            agent.tell(announce)  # traced, and read by the round's first Planner turn
         recorder = await _recorder(args, agent, cfg)
         try:
             with _live(agent, args) as update, _stdin_to(agent):
