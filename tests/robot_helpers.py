@@ -68,3 +68,16 @@ def spawn(*args: str) -> subprocess.Popen[str]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env)
+
+
+def spawn_emulator(*extra: str) -> tuple[subprocess.Popen[str], str]:
+    """The emulator CLI in its own process, answering on the device path it printed."""
+    proc = spawn("-m", "hime.robots.dxl_emulator", "--model", "wx250s", *extra)
+    assert proc.stdout is not None
+    path = proc.stdout.readline().strip()
+    port, ph = sdk_port(path)
+    try:
+        wait_ping(port, ph)
+    finally:
+        port.closePort()
+    return proc, path

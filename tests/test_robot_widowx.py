@@ -14,7 +14,15 @@ from hime.robots.dxl_emulator import DxlEmulator, build_chain
 from hime.robots.dynamixel import BusConfig
 from hime.robots.widowx import WidowXArm
 from hime.robots.wx250s import WX250S, pulse_to_rad, rad_to_pulse
-from robot_helpers import FAST_ARM, arm_fixture, emulator_fixture, make_arm, sdk_port, spawn, wait_ping  # noqa: F401 - fixtures by name
+from robot_helpers import (  # noqa: F401 - fixtures by name
+    FAST_ARM,
+    arm_fixture,
+    emulator_fixture,
+    make_arm,
+    sdk_port,
+    spawn,
+    spawn_emulator,
+)
 
 ALL_IDS = [m.id for m in WX250S.motors]
 SLEEP = np.array(WX250S.sleep)
@@ -185,13 +193,8 @@ async def test_sixty_seconds_at_10hz_with_zero_timeouts() -> None:
     this shared machine's scheduling stalls (up to ~150 ms measured): a timeout here would be a
     lost or misframed packet, which is what the test is for.
     """
-    emu = spawn("-m", "hime.robots.dxl_emulator", "--model", "wx250s")
+    emu, path = spawn_emulator()
     try:
-        assert emu.stdout is not None
-        path = emu.stdout.readline().strip()
-        port, ph = sdk_port(path)
-        wait_ping(port, ph)
-        port.closePort()
         arm = WidowXArm(BusConfig(port=path, latency_timer_ms=250.0), FAST_ARM)
         arm.connect()
         try:
@@ -222,14 +225,9 @@ async def test_sixty_seconds_at_10hz_with_zero_timeouts() -> None:
 
 def test_ctrl_c_mid_motion_leaves_torque_off() -> None:
     """Two processes as on a real setup: the bus (emulator) and the driver, interrupted by SIGINT."""
-    emu = spawn("-m", "hime.robots.dxl_emulator", "--model", "wx250s", "--pose", "home")
+    emu, path = spawn_emulator("--pose", "home")
     drv = None
     try:
-        assert emu.stdout is not None
-        path = emu.stdout.readline().strip()
-        port, ph = sdk_port(path)
-        wait_ping(port, ph)
-        port.closePort()
         drv = spawn("-m", "hime.robots.widowx", "--port", path, "--latency-ms", "100", "--wave")
         assert drv.stdout is not None
         for line in drv.stdout:

@@ -53,19 +53,21 @@ class Executor:
         self.stats.add(lateness if not self.clock.simulated else 0.0, missed)
         self._deadline += self.period
 
+    async def _observe(self, subtask_index: int) -> Observation:
+        """Read the robot (in a thread) and keep the composite frame in working memory."""
+        obs = await asyncio.to_thread(self.robot.observe)
+        obs = obs.model_copy(update={"step": self.step, "t": self.clock.now()})
+        image = composite(obs)  # a 224x448 hstack: ~50 us, cheaper than a thread hop
+        self.working.add(Frame(image=image, step=self.step, t=obs.t, subtask_index=subtask_index))
+        return obs
+
     async def prime(self, subtask_index: int) -> None:
         """One observation before the first plan, so the first Planner turn sees the scene."""
-        obs = await asyncio.to_thread(self.robot.observe)
-        self.working.add(Frame(image=composite(obs), step=self.step, t=self.clock.now(),
-                               subtask_index=subtask_index))
+        await self._observe(subtask_index)
 
     async def tick(self, task: str | None, subtask_index: int) -> Observation:
         """Observe, remember the frame, and (when there is a subtask) act on the next action."""
-        obs = await asyncio.to_thread(self.robot.observe)
-        obs = obs.model_copy(update={"step": self.step, "t": self.clock.now()})
-        self.last_obs = obs
-        image = composite(obs)  # a 224x448 hstack: ~50 us, cheaper than a thread hop
-        self.working.add(Frame(image=image, step=self.step, t=obs.t, subtask_index=subtask_index))
+        obs = self.last_obs = await self._observe(subtask_index)
         self.last_action = None
         if task is not None:
             action = await self.scheduler.next_action(obs, task)
