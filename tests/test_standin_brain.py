@@ -148,6 +148,29 @@ def test_human_change_marks_the_old_record_past_and_creates_the_new_fact() -> No
     assert lines(reply.plan, "current")[-1] == "pick up purple block from right box and place it to plate"
 
 
+def test_a_new_round_makes_remembered_contents_past_and_inspects_again() -> None:
+    said = ("A new round starts: I have changed what is in the boxes and on the table.",)
+    table = MemoryRecord(id=4, tags=["table", "table_objects", "red_block"],
+                         text="At the start the table held the red block and the blue ball (outside the boxes).")
+    _, reply = two_turns(brain(), OS, PlanList(), [1], [*box_records(), table], said)
+    updates = {op.id: op for op in reply.operations if op.type == "UPDATE"}
+    assert set(updates) == {1, 2, 3, 4}
+    assert all("past" in op.tags and (op.text or "").startswith("(past)") for op in updates.values())
+    assert reply.plan is not None and lines(reply.plan, "current") == ["inspect left box"]
+    # later in the round the plan is under way: new records are current, nothing is made past again
+    fresh = MemoryRecord(id=5, tags=["left_box", "blue_ball", "contents"], text="The left box contains the blue ball.")
+    past = [r.model_copy(update={"tags": [*r.tags, "past"], "text": f"(past) {r.text}"}) for r in box_records()]
+    _, later = two_turns(brain(), OS, plan(["inspect left box"], "inspect middle box"), [1, 1], [*past, fresh], said)
+    assert not [op for op in later.operations if op.type == "UPDATE"]
+    assert later.plan is not None and lines(later.plan, "current") == ["inspect middle box"]
+
+
+def test_without_the_announcement_remembered_contents_stand() -> None:
+    _, reply = two_turns(brain(), OS, PlanList(), [1], box_records())
+    assert not [op for op in reply.operations if op.type == "UPDATE"]
+    assert reply.plan is not None and not [t for t in lines(reply.plan, "current") if t.startswith("inspect")]
+
+
 def test_plans_an_inspection_when_memory_lacks_a_fact() -> None:
     pl = plan(INSPECTED, "pick up red block from table and place it to left box")
     records = box_records()[1:]  # the left box's record was lost

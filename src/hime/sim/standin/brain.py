@@ -41,6 +41,10 @@ QUERY_TAGS: dict[R.Family, tuple[str, ...]] = {
 }
 
 
+WORLD_FACTS: frozenset[F.FactKind] = frozenset({"box", "table", "layout", "recipe", "progress"})
+"""What a new round makes out of date (the user's words are not: they still hold)."""
+
+
 @dataclass
 class Context:
     """The words of a planning request."""
@@ -70,6 +74,8 @@ class Thought:
     memory: list[F.Fact] = field(default_factory=list)
     records: dict[int, MemoryRecord] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    stale: set[int] = field(default_factory=set)
+    """Ids of current records about the world from before a new round: to be kept only as past."""
 
 
 class Brain:
@@ -208,8 +214,16 @@ class Brain:
             fact = F.read_record(rec, view)
             if fact is not None:
                 thought.memory.append(fact)
+        if R.new_round(ctx.messages) and not ctx.plan.items:
+            # the round's first planning: the user changed the scene, so every remembered world
+            # fact predates it (the plan history is empty, so nothing seen since is in memory yet)
+            thought.stale = {f.record_id for f in thought.memory
+                             if f.kind in WORLD_FACTS and not f.past and f.record_id is not None}
+            if thought.stale:
+                thought.notes.append("a new round began: what memory says about the scene is out of date, "
+                                     "so I look again")
         for fact in thought.memory:
-            if not fact.past:
+            if not fact.past and fact.record_id not in thought.stale:
                 _absorb(b, fact)
         # what the user said earlier, as remembered (a runtime may pass only the latest messages)
         heard = {U.norm(m) for m in b.messages} | {U.norm(ctx.instruction)}
@@ -304,7 +318,8 @@ class Brain:
         """CREATE what is newly known, UPDATE changed facts to past (then CREATE the new), DELETE duplicates."""
         b = thought.beliefs
         ops: list[MemoryOperation] = []
-        live = [f for f in thought.memory if not f.past and f.record_id is not None]
+        live = [f for f in thought.memory
+                if not f.past and f.record_id is not None and f.record_id not in thought.stale]
         frame_of = {(f.kind, f.key): f.frame for f in thought.observed}
         last_frame = max((f.frame or 0 for f in thought.observed), default=0) or None
 
@@ -312,6 +327,10 @@ class Brain:
             tags, text = F.render(fact)
             ops.append(MemoryOperation(type="CREATE", tags=tags, text=text, image_index=fact.frame, reason=reason))
 
+        for rid in sorted(thought.stale):
+            tags, text = F.past_version(thought.records[rid])
+            ops.append(MemoryOperation(type="UPDATE", id=rid, tags=tags, text=text,
+                                       reason="a new round changed the scene: keep this as a past fact"))
         # duplicates among retrieved records
         kept: list[F.Fact] = []
         for fact in sorted(live, key=lambda f: f.record_id or 0):

@@ -137,6 +137,15 @@ def preference_sentence(instruction: str) -> str | None:
     return None
 
 
+_NEW_ROUND_RE = re.compile(r"\b(?:new round|start(?:s|ing)? over|(?:changed|rearranged|reset) (?:what is in|the contents of|everything))\b")
+
+
+def new_round(messages: list[str]) -> bool:
+    """Has the user said the scene was changed wholesale ("A new round starts: I have changed what
+    is in the boxes and on the table.")? Then what memory says about the world is history."""
+    return any(_NEW_ROUND_RE.search(norm(m)) for m in messages)
+
+
 def human_additions(messages: list[str]) -> list[tuple[str, str]]:
     """("I just put a purple block into the middle box.") -> [(object, box)]."""
     out = []
