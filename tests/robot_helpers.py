@@ -8,6 +8,7 @@ out about 1% of transactions under load (see research/dynamixel-widowx.md §5.3)
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -64,10 +65,17 @@ def wait_ping(port: sdk.PortHandler, ph: sdk.PacketHandler, dxl_id: int = 1, tim
     raise AssertionError(f"emulator on {port.port_name} did not answer in {timeout_s} s")
 
 
+def _default_sigint() -> None:
+    # A shell without job control starts background jobs with SIGINT ignored, and children
+    # inherit that: Python then installs no KeyboardInterrupt handler and the Ctrl-C these tests
+    # send would be lost. A terminal's Ctrl-C reaches a process whose SIGINT is the default.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def spawn(*args: str) -> subprocess.Popen[str]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=env)
+                            env=env, preexec_fn=_default_sigint)
 
 
 def spawn_emulator(*extra: str) -> tuple[subprocess.Popen[str], str]:

@@ -90,12 +90,14 @@ async def test_simulated_without_prefetch_waits_at_every_boundary() -> None:
 
 
 async def test_wall_clock_prefetch_hides_latency_and_no_prefetch_does_not() -> None:
-    hz = 50.0  # 20 ms ticks; a 5-step window is 100 ms, inference 30 ms
+    # 40 ms ticks: a 5-step window is 200 ms against 30 ms of inference, a margin that holds on a
+    # loaded 2-core machine (the budget at 10 Hz is benchmarks/executor.py's to measure)
+    hz = 25.0
     results = {}
     for prefetch in (True, False):
         policy = CountingPolicy(latency_s=0.03)
         sched = ChunkScheduler(policy, prefetch=prefetch, control_hz=hz)
-        actions = await run_wall(sched, 50, hz)
+        actions = await run_wall(sched, 40, hz)
         await sched.aclose()
         assert_aligned(actions)
         assert not policy.overlapped  # one inference at a time
