@@ -101,7 +101,7 @@ def write_trial(grid: Path, spec: TrialSpec, **kwargs: Any) -> Path:
 
 
 FAKE_TRIAL = r"""
-import argparse, json, sys, time
+import argparse, json, os, sys, time
 from pathlib import Path
 p = argparse.ArgumentParser()
 p.add_argument("--task", required=True)
@@ -113,7 +113,7 @@ p.add_argument("--max-steps", type=int)
 args = p.parse_args(sys.argv[2:])
 with open(sys.argv[1], "a") as f:
     f.write(json.dumps({"task": args.task, "method": args.method, "seed": args.seed, "set": args.set,
-                        "max_steps": args.max_steps}) + "\n")
+                        "max_steps": args.max_steps, "pid": os.getpid()}) + "\n")
 if args.method == "crash":
     print("Traceback: boom in the fake runtime", file=sys.stderr)
     sys.exit(1)

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -70,6 +74,49 @@ def test_a_hanging_trial_is_killed_at_the_timeout(tmp_path: Path) -> None:
                          timeout_s=1.0, console=QUIET)
     assert outcome.status == "failed" and "timed out" in outcome.error
     assert outcome.wall_s < 30
+
+
+HARNESS = r"""
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[3])
+from rich.console import Console
+from eval_helpers import fake_command_factory
+from hime.eval.runner import TrialSpec, run_grid
+specs = [TrialSpec(task="counting", method="hang", seed=s) for s in (0, 1, 2)]
+run_grid(specs, Path(sys.argv[1]), jobs=2, command_factory=fake_command_factory(Path(sys.argv[2])),
+         console=Console(quiet=True))
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_sigterm_ends_the_grid_and_kills_its_trials(tmp_path: Path) -> None:
+    log = tmp_path / "ran.log"
+    harness = subprocess.Popen([sys.executable, "-c", HARNESS, str(tmp_path / "grid"), str(log),
+                                str(Path(__file__).parent)])
+    pids: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while len(ran(log)) < 2:  # both slots are running a trial that would hang for a minute
+            assert harness.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        pids = [r["pid"] for r in ran(log)]
+        harness.send_signal(signal.SIGTERM)
+        assert harness.wait(timeout=30) == 128 + signal.SIGTERM
+        assert not [p for p in pids if _alive(p)]  # killed and reaped, not orphaned
+        assert len(ran(log)) == 2  # the queued third trial never started
+    finally:
+        harness.kill()
+        for p in pids:
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
 
 
 def test_an_unstartable_command_is_a_failed_trial_not_a_crash_of_the_grid(tmp_path: Path) -> None:

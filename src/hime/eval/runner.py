@@ -98,14 +98,36 @@ def run_grid(
     labels = [s.directory(out) for s in specs]
     if len(set(labels)) != len(labels):
         raise ValueError("two trials of the grid share a directory (duplicate task/method/seed)")
-    return asyncio.run(_run_grid(list(specs), out, jobs, command_factory, timeout_s,
-                                 console or Console(stderr=True), progress))
+    signalled: list[int] = []
+    try:
+        return asyncio.run(_run_grid(list(specs), out, jobs, command_factory, timeout_s,
+                                     console or Console(stderr=True), progress, signalled))
+    except asyncio.CancelledError:
+        if not signalled:
+            raise
+        # the running trials were killed; end as the signal would have, so a scheduler sees it
+        raise SystemExit(128 + signalled[0]) from None
+
+
+def _cancel_on_sigterm(signalled: list[int]) -> None:
+    """SIGTERM (a batch scheduler, `kill`) cancels the grid like Ctrl-C does, so the trials, each
+    in a session of its own that no terminal signal reaches, are killed rather than orphaned."""
+    task = asyncio.current_task()
+    assert task is not None
+
+    def handler() -> None:
+        signalled.append(signal.SIGTERM)
+        task.cancel()
+
+    with contextlib.suppress(ValueError, RuntimeError, NotImplementedError):  # not the main thread
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, handler)
 
 
 async def _run_grid(
     specs: list[TrialSpec], out: Path, jobs: int, command_factory: CommandFactory,
-    timeout_s: float | None, console: Console, show: bool,
+    timeout_s: float | None, console: Console, show: bool, signalled: list[int],
 ) -> list[TrialOutcome]:
+    _cancel_on_sigterm(signalled)
     outcomes: dict[int, TrialOutcome] = {}
     todo = []
     for i, spec in enumerate(specs):
