@@ -200,4 +200,8 @@ def _code_version() -> str | None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # the running trials were killed (runner._run_trial); finished ones stay
+        print("interrupted: the next invocation with the same --out resumes", file=sys.stderr)
+        sys.exit(130)
