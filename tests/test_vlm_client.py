@@ -443,6 +443,7 @@ def test_jpeg_cache_reuses_an_encoding_and_never_a_stale_one() -> None:
     a = np.zeros((8, 8, 3), np.uint8)
     first = cache.encode(a, client_mod.JPEG_QUALITY)
     assert cache.encode(a, client_mod.JPEG_QUALITY) is first  # the same string object: not re-encoded
+    assert cache.encode(a, 30) == client_mod.encode_jpeg(a, 30) != first  # another quality, another entry
     for value in range(1, 20):  # recycled ids must not hit the cache
         del a
         gc.collect()

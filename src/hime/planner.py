@@ -105,7 +105,7 @@ class Planner:
         try:
             result = await self.client.chat(messages, max_tokens=self.config.planner.max_tokens, role="planner")
         except VLMError as exc:
-            self.stats.requests += getattr(exc, "attempts", 0) or 1  # failed requests are API calls too
+            self.stats.requests += exc.attempts or 1  # failed requests are API calls too
             raise
         wall = result.latency_s  # the model's time on the wire; encoding and the rest are ours
         self.stats.requests += result.attempts

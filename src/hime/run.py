@@ -229,9 +229,9 @@ async def run_episode(args: argparse.Namespace) -> EpisodeSummary:
 
 
 ROUND_SEED_STRIDE = 1000
+"""Round r of a multi-round run uses the world of seed + r * ROUND_SEED_STRIDE (a new layout)."""
 NEW_ROUND_MESSAGE = "A new round starts: I have changed what is in the boxes and on the table."
 """As in the paper's multi-round Object Search, the contents change at each round's start."""
-"""Round r of a multi-round run uses the world of seed + r * ROUND_SEED_STRIDE (a new layout)."""
 
 
 async def _run_round(args: argparse.Namespace, cfg: AgentConfig, run_dir: Path, task_name: str, seed: int,
@@ -250,7 +250,7 @@ async def _run_round(args: argparse.Namespace, cfg: AgentConfig, run_dir: Path, 
             agent.procedural.unread = 0
         if announce:
             agent.tell(announce)  # traced, and read by the round's first Planner turn
-        recorder = await _recorder(args, agent, cfg)
+        recorder = await _recorder(args, agent)
         try:
             with _live(agent, args) as update, _stdin_to(agent):
                 agent.on_update = update
@@ -311,13 +311,13 @@ def open_memory(cfg: AgentConfig, run_dir: Path, args: argparse.Namespace) -> An
         raise ConfigError(str(exc)) from exc
 
 
-async def _recorder(args: argparse.Namespace, agent: Agent, cfg: AgentConfig) -> Any:
+async def _recorder(args: argparse.Namespace, agent: Agent) -> Any:
     """`--record DIR`: every acted tick goes to a LeRobotDataset, written off the event loop."""
     if args.record is None:
         return None
     from hime.record import BackgroundRecorder, EpisodeRecorder
 
-    recorder = BackgroundRecorder(await asyncio.to_thread(EpisodeRecorder, args.record, fps=round(cfg.control_hz)))
+    recorder = BackgroundRecorder(await asyncio.to_thread(EpisodeRecorder, args.record, fps=round(agent.config.control_hz)))
     agent.tick_listeners.append(recorder.add)
     return recorder
 

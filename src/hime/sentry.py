@@ -54,7 +54,7 @@ class Sentry:
         try:
             result = await self.client.chat(msgs, max_tokens=self.config.sentry.max_tokens, role="sentry")
         except VLMError as exc:
-            self.stats.requests += getattr(exc, "attempts", 0) or 1
+            self.stats.requests += exc.attempts or 1
             self.stats.faults += 1
             self.trace.fault("sentry_endpoint", step, str(exc))
             log.warning("sentry request failed; counting as not_done: %s", exc)

@@ -60,6 +60,7 @@ __all__ = ["ApplyResult", "ContextualMemory", "Hit", "InvalidMemoryOperation", "
 TERM_CACHE = 256
 """Query-term vectors kept for reuse across Planner turns."""
 
+
 class InvalidMemoryOperation(HimeError, ValueError):
     """An operation the memory refuses (unknown or deleted id, bad image index, policy)."""
 

@@ -108,11 +108,11 @@ class _JpegCache:
 
     def __init__(self, size: int = 64) -> None:
         self.size = size
-        self._items: dict[int, tuple[weakref.ref[np.ndarray], str]] = {}
+        self._items: dict[tuple[int, int], tuple[weakref.ref[np.ndarray], str]] = {}
         self._lock = threading.Lock()
 
     def encode(self, image: np.ndarray, quality: int) -> str:
-        key = id(image)
+        key = (id(image), quality)
         with self._lock:
             hit = self._items.get(key)
             if hit is not None and hit[0]() is image:
@@ -144,8 +144,7 @@ def _encode_messages(messages: list[dict[str, Any]], quality: int) -> tuple[list
         parts: list[Any] = []
         for part in content:
             if isinstance(part, dict) and part.get("type") == "image":
-                url = _JPEGS.encode(part["image"], quality) if quality == JPEG_QUALITY else encode_jpeg(
-                    part["image"], quality)
+                url = _JPEGS.encode(part["image"], quality)
                 parts.append({"type": "image_url", "image_url": {"url": url}})
                 images += 1
             else:
